@@ -1,0 +1,1 @@
+"""MJCF models shipped with maze-mujoco (installed as ``maze_mujoco.models``)."""
