@@ -111,7 +111,18 @@ def build_spec(layout: Layout) -> mujoco.MjSpec:
         width=256,
         height=256,
     )
-    world.add_light(name="sun", pos=[0, 0, 4], dir=[0, 0, -1], diffuse=[0.7, 0.7, 0.7])
+    # Matte surfaces: the top camera looks straight down the headlight, so shiny tiles glare.
+    spec.add_material(name="matte", specular=0.0, shininess=0.0, reflectance=0.0)
+    world.add_light(
+        name="sun",
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        pos=[0, 0, 4],
+        dir=[0.3, 0.3, -1],
+        diffuse=[0.4, 0.4, 0.4],
+        castshadow=False,
+    )
+    spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
+    spec.visual.headlight.ambient = [0.25, 0.25, 0.25]
 
     # Collision floor: one plane under the whole maze. The tiles above it are only pictures.
     world.add_geom(
@@ -153,6 +164,7 @@ def _add_wall(world: mujoco.MjsBody, name: str, xy: list[float], half: list[floa
         pos=[xy[0], xy[1], WALL_HEIGHT / 2],
         size=[half[0], half[1], WALL_HEIGHT / 2],
         rgba=list(COLORS[WALL]),
+        material="matte",
     )
 
 
@@ -167,6 +179,7 @@ def _add_tile(world: mujoco.MjsBody, layout: Layout, cell: Cell, ch: str) -> Non
         pos=[x, y, TILE_HEIGHT / 2],
         size=[half, half, TILE_HEIGHT / 2],
         rgba=list(COLORS[ch]),
+        material="matte",
         **visual,
     )
     if ch == TRAP:
