@@ -15,6 +15,9 @@ are bounded by the maze's walls, velocities by ``MAX_SPEED`` and ``MAX_YAW_RATE`
     5 vy
     6 yaw_rate rad/s, counter-clockwise positive
 
+A MuJoCo warning that invalidates the simulation (divergence, NaN), or the robot tipping over,
+truncates the episode with ``info["truncation_reason"]``; the next ``reset`` starts clean.
+
 Reward: when the robot's centre enters the treasure cell, +10, or a trap cell, -10, and the
 episode terminates; otherwise ``-0.1`` per second of sim time (``-0.002`` per 20 ms step), the
 tutorial's per-move penalty spread over roughly one move's duration. ``info["cell"]`` is the
@@ -43,10 +46,22 @@ MAX_SPEED = 5.0
 MAX_YAW_RATE = 50.0
 """Bounds of the observed velocities (m/s, rad/s): far beyond what the motors can reach."""
 
+TIPPED_OVER = "the robot tipped over"
 UPRIGHT_COS = 0.9
 """The robot counts as upright while its up-axis is within ~25 degrees of vertical."""
 
 Pose = tuple[float, float, float]
+
+FAULT_WARNINGS: dict[int, str] = {
+    int(mujoco.mjtWarning.mjWARN_BADQACC): "the physics diverged (bad accelerations) and "
+    "MuJoCo reset the simulation",
+    int(mujoco.mjtWarning.mjWARN_BADQPOS): "the physics produced invalid positions",
+    int(mujoco.mjtWarning.mjWARN_BADQVEL): "the physics produced invalid velocities",
+    int(mujoco.mjtWarning.mjWARN_BADCTRL): "a wheel command was not a finite number",
+    int(mujoco.mjtWarning.mjWARN_CONTACTFULL): "the contact buffer overflowed",
+    int(mujoco.mjtWarning.mjWARN_CNSTRFULL): "the constraint buffer overflowed",
+}
+"""MuJoCo warnings after which the simulation no longer describes the robot."""
 
 
 def yaw_from_quat(w: float, x: float, y: float, z: float) -> float:
@@ -98,6 +113,7 @@ class TreasureMazeEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         half_w, half_h = self.layout.extent[0] / 2, self.layout.extent[1] / 2
         high = np.array([half_w, half_h, 1.0, 1.0, MAX_SPEED, MAX_SPEED, MAX_YAW_RATE])
+        self._obs_high = high
         self.observation_space = spaces.Box(-high, high, dtype=np.float64)
 
     @property
@@ -122,6 +138,25 @@ class TreasureMazeEnv(gym.Env):
     def upright(self) -> bool:
         """Whether the robot stands on its wheels (up-axis near vertical)."""
         return float(self.data.xmat[self._body, 8]) > UPRIGHT_COS
+
+    def warning_counts(self) -> tuple[int, ...]:
+        """How often each of :data:`FAULT_WARNINGS` has fired since the last reset."""
+        return tuple(self.data.warning[w].number for w in FAULT_WARNINGS)
+
+    def sim_fault(self, counts_before: tuple[int, ...]) -> str | None:
+        """Why the simulation stopped being valid since ``counts_before``, or ``None``."""
+        for (_, reason), before, now in zip(
+            FAULT_WARNINGS.items(), counts_before, self.warning_counts(), strict=True
+        ):
+            if now > before:
+                return reason
+        if not np.all(np.isfinite(self.data.qpos)) or not np.all(np.isfinite(self.data.qvel)):
+            return "the physics produced NaN or infinite state"
+        return None
+
+    def fault(self, counts_before: tuple[int, ...]) -> str | None:
+        """Why the episode cannot go on: an invalid simulation or a robot on its side."""
+        return self.sim_fault(counts_before) or (None if self.upright() else TIPPED_OVER)
 
     def _obs(self) -> np.ndarray:
         x, y, yaw = self.pose()
@@ -168,13 +203,18 @@ class TreasureMazeEnv(gym.Env):
             raise ValueError(
                 f"action must be two finite wheel commands (left, right) in [-1, 1], got {action!r}"
             )
+        counts = self.warning_counts()
         self.drive(action, self.frame_skip)
+        fault = self.fault(counts)
         cell = self.cell()
         reward, terminated = self.layout.outcome(cell)
-        if not terminated:
-            reward = MOVE_REWARD * self.dt
+        if not terminated or fault:
+            reward, terminated = MOVE_REWARD * self.dt, False
         info = {"cell": cell, "upright": self.upright(), "sim_time": self.data.time}
-        return self._obs(), reward, terminated, False, info
+        if fault:
+            info["truncation_reason"] = fault
+        obs = np.nan_to_num(np.clip(self._obs(), -self._obs_high, self._obs_high))
+        return obs, reward, terminated, fault is not None, info
 
     def render(self):
         if self.render_mode != "rgb_array":

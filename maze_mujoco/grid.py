@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 from gymnasium import spaces
 
-from maze_mujoco.env import TreasureMazeEnv, yaw_from_quat
+from maze_mujoco.env import TIPPED_OVER, TreasureMazeEnv, yaw_from_quat
 from maze_mujoco.ideal import grid_observation_space
 from maze_mujoco.layout import ACTION_NAMES, Layout, check_action, reward_terms
 
@@ -121,10 +121,15 @@ class GridMoves(gym.Wrapper):
         qa, va = base._qpos_adr, base._qvel_adr
         r2, s2 = ctl.arrive_radius**2, ctl.settle_speed**2
         t0 = base.data.time
-        arrived, updates, cell = False, 0, self.cell
+        counts = base.warning_counts()
+        arrived, updates, cell, last = False, 0, self.cell, t0
         for updates in range(self._max_updates + 1):  # noqa: B007 (used after the loop)
             x, y, _, qw, qx, qy, qz = qpos[qa : qa + 7].tolist()
             vx, vy, _, _, _, wz = qvel[va : va + 6].tolist()
+            now = base.data.time
+            if now < last or not math.isfinite(x + y):  # MuJoCo reset the sim, or lost it
+                break
+            last = now
             dx, dy = gx - x, gy - y
             cell = layout.world_to_cell(x, y)
             if layout.is_terminal(cell):  # the centre entered the treasure or a trap
@@ -141,24 +146,30 @@ class GridMoves(gym.Wrapper):
             for listener in self.listeners:
                 listener(base)
         base.data.ctrl[:] = 0.0
+        fault = base.sim_fault(counts)
+        if fault is not None:
+            cell = self.cell  # the state is no longer the robot's: keep the last good cell
+        elif not base.upright():
+            fault = TIPPED_OVER
+        elif not arrived and not layout.is_terminal(cell):
+            fault = f"the robot got stuck: it did not arrive within {ctl.timeout} s of sim time"
         self.cell = cell
         terms = reward_terms(layout, cell)
-        upright = base.upright()
+        terminated = layout.is_terminal(cell)
         info = {
             "cell": cell,
             "target": target,
             "action_name": ACTION_NAMES[action],
             "pose": base.pose(),
-            "sim_time": base.data.time - t0,
+            "sim_time": updates * self._control_dt,
             "physics_steps": updates * ctl.substeps,
             "arrived": arrived,
-            "upright": upright,
+            "upright": base.upright(),
             **terms,
         }
-        terminated = layout.is_terminal(cell)
-        truncated = not upright and not terminated
-        if truncated:
-            info["truncation_reason"] = "the robot tipped over"
+        if fault is not None:
+            info["truncation_reason"] = fault
+        truncated = fault is not None and not terminated
         return layout.normalise(cell), sum(terms.values()), terminated, truncated, info
 
     def render(self):
