@@ -1,0 +1,107 @@
+"""Wall time of a recorded rollout against the same rollout unrecorded, measured in one run.
+
+    python benchmarks/bench_recording.py [--layout walls] [--episodes 5] [--repeats 5] [--camera]
+
+Both sides build the physical grid env and drive the same episodes (same seed, same moves);
+the recorded side also writes the ``.rrd`` file. Prints the median of each and their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from maze_mujoco.grid import make_grid_env
+from maze_mujoco.layout import Layout, load_layout
+from maze_mujoco.recording import CAMERA_SIZE, MAX_EPISODE_MOVES, QFunction, record_episodes
+
+
+def optimal_q(layout: Layout) -> QFunction:
+    """A Q-function that prefers the BFS-shortest moves: a stand-in for a trained network."""
+    dist = layout.distances_to_treasure()
+
+    def one(obs: np.ndarray) -> list[float]:
+        cell = layout.denormalise(obs)
+        return [-dist.get(layout.move(cell, a), 99) for a in range(4)]
+
+    def q(obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        return np.array(one(obs) if obs.ndim == 1 else [one(o) for o in obs], dtype=float)
+
+    return q
+
+
+def unrecorded(
+    layout: Layout, q_function: QFunction, episodes: int, seed: int, epsilon: float, camera: bool
+) -> list[float]:
+    """The rollout :func:`record_episodes` drives, without a recording; returns the returns."""
+    size = dict(zip(("width", "height"), CAMERA_SIZE, strict=True)) if camera else {}
+    env = make_grid_env(layout, **size)
+    rng = np.random.default_rng(seed)
+    returns = []
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed if k == 0 else None)
+        ret = 0.0
+        for _ in range(MAX_EPISODE_MOVES):
+            q = np.asarray(q_function(obs), dtype=np.float64)
+            explored = rng.random() < epsilon
+            action = int(rng.integers(4)) if explored else int(np.argmax(q))
+            obs, reward, terminated, truncated, _ = env.step(action)
+            ret += float(reward)
+            if terminated or truncated:
+                break
+        returns.append(ret)
+    env.close()
+    return returns
+
+
+def main() -> None:
+    """Time both sides ``--repeats`` times, interleaved, and print medians and the ratio."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--layout", default="walls")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--epsilon", type=float, default=0.3)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--camera", action="store_true", help="record camera frames too")
+    args = parser.parse_args()
+    layout = load_layout(args.layout)
+    q = optimal_q(layout)
+    plain, recorded = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.rrd"
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            base = unrecorded(layout, q, args.episodes, args.seed, args.epsilon, args.camera)
+            t1 = time.perf_counter()
+            stats = record_episodes(
+                layout,
+                q,
+                path,
+                episodes=args.episodes,
+                seed=args.seed,
+                epsilon=args.epsilon,
+                camera_frames=args.camera,
+            )
+            t2 = time.perf_counter()
+            plain.append(t1 - t0)
+            recorded.append(t2 - t1)
+            if not np.allclose(base, stats.returns):
+                raise SystemExit(f"the two rollouts differ: {base} vs {stats.returns}")
+        size = path.stat().st_size
+    a, b = statistics.median(plain), statistics.median(recorded)
+    print(
+        f"{layout.name}: {args.episodes} episodes, {sum(stats.moves)} moves, {stats.frames} robot "
+        f"frames, {stats.camera_frames} camera frames, file {size / 1e6:.2f} MB"
+    )
+    print(f"unrecorded {a:.3f} s   recorded {b:.3f} s   (median of {args.repeats})")
+    print(f"recorded / unrecorded = {b / a:.3f}  (overhead {100 * (b / a - 1):+.1f}%)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""Moves and wall seconds to solve the maze: both presets against Stable-Baselines3's DQN.
+
+Every method is judged by the same rule as the trainer (``maze_mujoco.train.check_solved``:
+the greedy episode from the start on the trained env reaches the treasure in the BFS-optimal
+moves) after every learning move, on the same env, seeds and machine, one run at a time::
+
+    python benchmarks/bench_train.py                 # 10 seeds, physical seed maze
+    python benchmarks/bench_train.py --env ideal --seeds 5 --json out.json
+
+SB3 gets the tutorial's hyperparameters (lr 1e-3, gamma 0.99, batch 64, buffer 20,000,
+learning from 1,000 moves, target sync every 500, two hidden layers of 128, one gradient step
+per move); its linear epsilon reaches 0.1 at move 1,460, where the tutorial's 0.995 per
+gradient step does. Needs the bench extra: ``pip install -e .[bench]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from typing import Any
+
+import torch
+
+from maze_mujoco.layout import load_layout
+from maze_mujoco.train import check_solved, make_env, preset_config, train
+
+TUTORIAL_EPS_MOVES = 1_000 + 460
+"""Moves at which the tutorial's epsilon (0.995 per step after 1,000 moves) reaches 0.1."""
+
+
+def run_preset(preset: str, env: str, layout: str, seed: int, budget: int) -> dict[str, Any]:
+    """One training run of a preset; moves and wall seconds to solve."""
+    cfg = preset_config(
+        preset, env=env, layout=layout, seed=seed, max_moves=budget, progress=False,
+        eval_episodes=1,
+    )  # fmt: skip
+    _, m = train(cfg)
+    return {"moves": m["moves_to_solve"], "wall": m["wall_seconds_to_solve"]}
+
+
+def run_sb3(env_name: str, layout_name: str, seed: int, budget: int) -> dict[str, Any]:
+    """One SB3 DQN run with the tutorial's hyperparameters, stopped when solved."""
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    layout = load_layout(layout_name)
+    env = make_env(env_name, layout, 100)
+    eval_env = make_env(env_name, layout, 100)
+    eval_env.reset(seed=seed + 10_000)
+    learning_starts = 1_000
+
+    class Solved(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.failed: list = []
+            self.moves: int | None = None
+            self.wall: float | None = None
+            self.t0 = time.perf_counter()
+
+        def q_fn(self, obs):
+            x = torch.as_tensor(obs, dtype=torch.float32)
+            with torch.no_grad():
+                q = self.model.q_net(x.reshape(-1, x.shape[-1])).numpy()
+            return q if x.ndim > 1 else q[0]
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps <= learning_starts:
+                return True
+            solved, _ = check_solved(self.q_fn, layout, eval_env, self.failed)
+            if solved:
+                self.moves, self.wall = self.num_timesteps, time.perf_counter() - self.t0
+            return not solved
+
+    model = DQN(
+        "MlpPolicy",
+        env,
+        learning_rate=1e-3,
+        buffer_size=20_000,
+        learning_starts=learning_starts,
+        batch_size=64,
+        gamma=0.99,
+        train_freq=1,
+        gradient_steps=1,
+        target_update_interval=500,
+        exploration_initial_eps=1.0,
+        exploration_final_eps=0.1,
+        exploration_fraction=min(1.0, TUTORIAL_EPS_MOVES / budget),
+        policy_kwargs={"net_arch": [128, 128]},
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+    callback = Solved()
+    callback.t0 = time.perf_counter()
+    model.learn(total_timesteps=budget, callback=callback)
+    return {"moves": callback.moves, "wall": callback.wall}
+
+
+def stats(values: list[float | None]) -> dict[str, Any]:
+    """Median, min and max over the solved runs, and how many solved."""
+    done = [v for v in values if v is not None]
+    if not done:
+        return {"solved": 0, "median": None, "min": None, "max": None}
+    return {
+        "solved": len(done),
+        "median": statistics.median(done),
+        "min": min(done),
+        "max": max(done),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run every method over the seeds and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 (default 10)")
+    parser.add_argument("--env", choices=("physical", "ideal"), default="physical")
+    parser.add_argument("--layout", default="seed")
+    parser.add_argument("--budget", type=int, default=10_000, help="moves per run")
+    parser.add_argument(
+        "--methods", default="default,seed,sb3", help="comma-separated: default, seed, sb3"
+    )
+    parser.add_argument("--json", help="also write the results to this JSON file")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)  # the trainer's default; the same for SB3
+    methods = args.methods.split(",")
+    results: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    for seed in range(args.seeds):
+        for method in methods:
+            if method == "sb3":
+                r = run_sb3(args.env, args.layout, seed, args.budget)
+            else:
+                r = run_preset(method, args.env, args.layout, seed, args.budget)
+            results[method].append(r)
+            print(f"seed {seed} {method:8s} moves {r['moves']} wall {r['wall']}", flush=True)
+    summary = {
+        m: {"moves": stats([r["moves"] for r in rs]), "wall": stats([r["wall"] for r in rs])}
+        for m, rs in results.items()
+    }
+    print(f"\n{args.env} {args.layout!r} maze, {args.seeds} seeds, budget {args.budget} moves")
+    print(f"{'method':10s} {'solved':>7s} {'moves med/min/max':>22s} {'wall s med/min/max':>24s}")
+    for m, s in summary.items():
+        mv, wl = s["moves"], s["wall"]
+        moves = f"{mv['median']}/{mv['min']}/{mv['max']}"
+        wall = (
+            "-" if wl["median"] is None else f"{wl['median']:.2f}/{wl['min']:.2f}/{wl['max']:.2f}"
+        )
+        print(f"{m:10s} {mv['solved']:>4d}/{args.seeds:<2d} {moves:>22s} {wall:>24s}")
+    if "sb3" in summary and summary["sb3"]["wall"]["median"]:
+        for m in methods:
+            if m != "sb3" and summary[m]["wall"]["median"]:
+                ratio = summary[m]["wall"]["median"] / summary["sb3"]["wall"]["median"]
+                print(f"median wall to solve, {m} / sb3: {ratio:.2f}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({"args": vars(args), "runs": results, "summary": summary}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

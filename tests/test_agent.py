@@ -1,0 +1,144 @@
+"""Unit tests for the DQN's pure pieces, replay buffer and agent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from maze_mujoco.agent import (
+    AgentConfig,
+    DQNAgent,
+    ReplayBuffer,
+    epsilon_at,
+    should_sync_target,
+    td_target,
+)
+
+
+def test_td_target_bootstraps_unless_terminated():
+    reward = torch.tensor([-0.1, 10.0, -10.0, -0.1])
+    next_q = torch.tensor([5.0, 7.0, 3.0, 2.0])
+    terminated = torch.tensor([0.0, 1.0, 1.0, 0.0])
+    target = td_target(reward, next_q, terminated, gamma=0.9)
+    torch.testing.assert_close(target, torch.tensor([-0.1 + 4.5, 10.0, -10.0, -0.1 + 1.8]))
+
+
+def test_td_target_gamma_zero_is_the_reward():
+    reward = torch.tensor([1.0, -2.0])
+    assert torch.equal(td_target(reward, torch.tensor([9.0, 9.0]), torch.zeros(2), 0.0), reward)
+
+
+def test_epsilon_schedule_is_the_tutorials():
+    assert epsilon_at(0, 1.0, 0.1, 0.995) == 1.0
+    assert epsilon_at(1, 1.0, 0.1, 0.995) == pytest.approx(0.995)
+    assert epsilon_at(100, 1.0, 0.1, 0.995) == pytest.approx(0.995**100)
+    assert epsilon_at(10_000, 1.0, 0.1, 0.995) == 0.1
+    # 0.995**n first drops below 0.1 at n = 460: the floor holds from there.
+    assert epsilon_at(459, 1.0, 0.1, 0.995) > 0.1
+    assert epsilon_at(460, 1.0, 0.1, 0.995) == 0.1
+
+
+@given(st.integers(0, 5_000), st.floats(0.9, 1.0), st.floats(0.0, 0.5))
+def test_epsilon_is_monotone_and_bounded(n, decay, end):
+    eps, nxt = epsilon_at(n, 1.0, end, decay), epsilon_at(n + 1, 1.0, end, decay)
+    assert end <= nxt <= eps <= 1.0
+
+
+def test_target_sync_cadence_is_not_every_step():
+    synced = [m for m in range(0, 2_001) if should_sync_target(m, 500)]
+    assert synced == [500, 1000, 1500, 2000]
+    assert not should_sync_target(0, 500)
+    assert all(should_sync_target(m, 1) for m in range(1, 10))
+
+
+def test_agent_syncs_target_only_on_its_cadence():
+    cfg = AgentConfig(learning_starts=1, batch_size=4, target_sync_every=10, lr=1e-2)
+    agent = DQNAgent(cfg, seed=0)
+    rng = np.random.default_rng(1)
+
+    def same() -> bool:
+        online, target = agent.online.state_dict(), agent.target.state_dict()
+        return all(torch.equal(online[k], target[k]) for k in online)
+
+    history = []
+    for _ in range(25):
+        obs = rng.random(2).astype(np.float32)
+        agent.observe(obs, int(rng.integers(4)), -0.1, rng.random(2), False)
+        history.append((agent.moves, same()))
+    assert agent.moves == 25 and agent.train_steps == 25
+    assert [m for m, s in history if s] == [10, 20]
+
+
+def test_replay_buffer_wraps_around():
+    buf = ReplayBuffer(capacity=3, obs_dim=2)
+    for i in range(5):
+        buf.add(np.full(2, i), i % 4, float(i), np.full(2, i + 1), i == 4)
+    assert len(buf) == 3 and buf.pos == 2
+    # Slots 0 and 1 were overwritten by moves 3 and 4; slot 2 still holds move 2.
+    assert buf.reward.tolist() == [3.0, 4.0, 2.0]
+    assert buf.obs[:, 0].tolist() == [3.0, 4.0, 2.0]
+    assert buf.terminated.tolist() == [0.0, 1.0, 0.0]
+    obs, action, reward, next_obs, terminated = buf.sample(256, np.random.default_rng(0))
+    assert set(reward.tolist()) == {2.0, 3.0, 4.0}
+    assert obs.dtype == torch.float32 and action.dtype == torch.int64 and obs.shape == (256, 2)
+    torch.testing.assert_close(next_obs[:, 0], obs[:, 0] + 1)
+
+
+def test_replay_buffer_samples_only_stored_moves():
+    buf = ReplayBuffer(capacity=100)
+    buf.add(np.zeros(2), 1, -0.1, np.ones(2), False)
+    buf.add(np.ones(2), 2, 10.0, np.ones(2), True)
+    _, action, *_ = buf.sample(64, np.random.default_rng(0))
+    assert set(action.tolist()) <= {1, 2}
+
+
+def test_replay_buffer_state_round_trip():
+    buf = ReplayBuffer(capacity=4)
+    for i in range(6):
+        buf.add(np.full(2, i), i % 4, float(i), np.full(2, i), i % 2 == 0)
+    other = ReplayBuffer(capacity=4)
+    other.load_state_dict(buf.state_dict())
+    for name in ReplayBuffer.FIELDS:
+        assert np.array_equal(getattr(other, name), getattr(buf, name))
+    assert (other.pos, other.size) == (buf.pos, buf.size)
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(capacity=5).load_state_dict(buf.state_dict())
+
+
+def test_same_seed_same_network_and_no_global_rng_use():
+    torch.manual_seed(123)
+    before = torch.random.get_rng_state()
+    a, b = DQNAgent(AgentConfig(), seed=7), DQNAgent(AgentConfig(), seed=7)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    for k, v in a.online.state_dict().items():
+        assert torch.equal(v, b.online.state_dict()[k])
+    c = DQNAgent(AgentConfig(), seed=8)
+    assert not torch.equal(a.online.layers[0].weight, c.online.layers[0].weight)
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_agent_learns_a_one_step_value(double):
+    """A terminal +10 transition: Q(s, a) must approach 10 for that action."""
+    cfg = AgentConfig(learning_starts=1, batch_size=8, lr=1e-2, double_dqn=double)
+    agent = DQNAgent(cfg, seed=0)
+    obs = np.array([0.25, 0.75], dtype=np.float32)
+    for _ in range(300):
+        agent.observe(obs, 2, 10.0, np.array([1.0, 1.0]), True)
+    assert agent.q_values(obs)[2] == pytest.approx(10.0, abs=0.5)
+    assert agent.act(obs, greedy=True) == 2
+
+
+def test_exploration_respects_epsilon():
+    agent = DQNAgent(AgentConfig(epsilon_start=1.0), seed=0)
+    actions = {agent.act(np.zeros(2, dtype=np.float32)) for _ in range(200)}
+    assert actions == {0, 1, 2, 3}
+    greedy = DQNAgent(AgentConfig(epsilon_start=0.0, epsilon_end=0.0), seed=0)
+    assert len({greedy.act(np.zeros(2, dtype=np.float32)) for _ in range(50)}) == 1
+
+
+def test_bad_loss_is_rejected():
+    with pytest.raises(ValueError, match="loss must be one of"):
+        DQNAgent(AgentConfig(loss="l1"))
