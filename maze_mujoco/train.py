@@ -101,9 +101,9 @@ class TrainConfig(AgentConfig):
     progress: bool = True
     """Show a progress bar and print the policy map at the end."""
     video: bool = True
-    """Write episode.mp4 of the final greedy episode (once the video module exists)."""
+    """Write episode.mp4, a video of the final greedy episode on the physical robot."""
     record: bool = True
-    """Write episode.rrd, a Rerun recording of the final greedy episode (once recording exists)."""
+    """Write episode.rrd (Rerun recording of the final greedy episode) and training.rrd."""
     torch_threads: int = 1
     """CPU threads for torch: one is fastest for this small network, and deterministic."""
 
@@ -563,11 +563,45 @@ def write_episode_outputs(
     """Write ``episode.mp4`` / ``episode.rrd`` of the final greedy episode; returns the files.
 
     The one place those outputs are written, gated by ``config.video`` and ``config.record``.
+    Both drive the physical robot, also for runs trained on the ideal env: the point is to see
+    it drive. ``training.rrd`` beside them holds the training curves from ``episodes.csv``.
     """
-    # TODO(video, recording): once maze_mujoco.video and maze_mujoco.recording exist, render
-    # the greedy episode of `policy` from layout.start to run_dir / "episode.mp4" when
-    # config.video, and record it to run_dir / "episode.rrd" when config.record.
-    return []
+    files: list[Path] = []
+    properties = {"config": asdict(config)}
+    if config.video:
+        from maze_mujoco.video import write_episode_video
+
+        video = write_episode_video(
+            layout,
+            policy.action,
+            run_dir / "episode.mp4",
+            seed=config.seed,
+            max_moves=config.max_episode_moves,
+        )
+        files.append(video.path)
+    if config.record:
+        from maze_mujoco.recording import read_episode_log, record_episodes, record_training
+
+        stats = record_episodes(
+            layout,
+            policy,
+            run_dir / "episode.rrd",
+            seed=config.seed,
+            max_moves=config.max_episode_moves,
+            properties=properties,
+        )
+        files.append(stats.path)
+        episodes = read_episode_log(run_dir / "episodes.csv")
+        files.append(
+            record_training(
+                run_dir / "training.rrd",
+                episodes,
+                properties=properties,
+                layout=layout,
+                q_function=policy,
+            )
+        )
+    return files
 
 
 # --- policies from checkpoints ---------------------------------------------------------------
@@ -678,6 +712,18 @@ def prepare_run_dir(path: Path, overwrite: bool) -> Path:
     return path
 
 
+def check_outputs(cfg: TrainConfig) -> None:
+    """Fail before any training time is spent if the final video could not be rendered."""
+    if not cfg.video:
+        return
+    from maze_mujoco.video import check_gl
+
+    try:
+        check_gl()
+    except RuntimeError as err:
+        raise ValueError(f"{err} (or pass --no-video)") from None
+
+
 def setup_from_argv(argv: list[str] | None, prog: str | None) -> Run:
     """Parse the command line and build the run (fresh or resumed); ``ValueError`` on bad input."""
     flags = explicit_flags(_config_parser(prog), argv)
@@ -688,11 +734,13 @@ def setup_from_argv(argv: list[str] | None, prog: str | None) -> Run:
         cfg = dataclasses.replace(saved, **{**flags, "out": str(run_dir), "resume": None})
         if cfg.preset != saved.preset:
             raise ValueError("--preset cannot change on --resume")
+        check_outputs(cfg)
         return start_run(cfg, run_dir if run_dir.is_dir() else run_dir.parent, data)
     cfg = preset_config(flags.get("preset", "default"), **flags)
     validate_config(cfg)
     load_layout(cfg.layout)  # a bad layout fails before any folder is made
     make_env(cfg.env, load_layout(cfg.layout), cfg.max_episode_moves).close()
+    check_outputs(cfg)
     run_dir = prepare_run_dir(Path(cfg.out) if cfg.out else default_run_dir(cfg), cfg.overwrite)
     cfg = dataclasses.replace(cfg, out=str(run_dir))
     run = start_run(cfg, run_dir)
@@ -720,8 +768,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         print(f"interrupted: checkpoint saved; continue with --resume {run.run_dir}")
         return 130
     policy = Policy(run.agent.online, run.layout, cfg)
-    write_episode_outputs(run.run_dir, policy, run.layout, cfg)
     print(summary(metrics, run.layout, policy))
+    for path in write_episode_outputs(run.run_dir, policy, run.layout, cfg):
+        print(f"wrote {path}")
     return 0
 
 
