@@ -122,8 +122,10 @@ def test_keep_going_trains_to_the_budget():
 def test_physical_run_writes_a_complete_run_folder(tmp_path):
     out = tmp_path / "phys"
     args = ["--out", str(out), "--max-moves", "120", "--keep-going", "--eval-episodes", "1"]
-    assert main([*args, *QUIET]) == 0
-    assert {p.name for p in out.iterdir()} >= RUN_FILES
+    assert main([*args, "--no-progress"]) == 0  # with the video and the Rerun recordings
+    outputs = {"episode.mp4", "episode.rrd", "training.rrd"}
+    assert {p.name for p in out.iterdir()} == RUN_FILES | outputs
+    assert all((out / name).stat().st_size > 1000 for name in outputs)
     metrics = json.loads((out / "metrics.json").read_text())
     for key in ("solved", "moves_to_solve", "wall_seconds", "episodes", "eval"):
         assert key in metrics
