@@ -63,26 +63,41 @@ def _scalar_type(annotation: Any) -> tuple[type, bool]:
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
-    """Add one ``--flag`` per field of the dataclass ``cls``, documented by its docstring."""
+    """Add one ``--flag`` per field of the dataclass ``cls``, documented by its docstring.
+
+    Fields first declared in a dataclass base (say the agent's hyperparameters under the
+    trainer's config) are listed in a group of their own, titled by that base's docstring.
+    """
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
+    owner: dict[str, type] = {}
+    for klass in reversed(cls.__mro__):
+        if dataclasses.is_dataclass(klass):
+            for name in vars(klass).get("__annotations__", {}):
+                owner.setdefault(name, klass)
+    groups: dict[type, Any] = {cls: parser}
+    for f in sorted(dataclasses.fields(cls), key=lambda f: owner.get(f.name, cls) is not cls):
         if not f.init or f.metadata.get("cli") is False:
             continue
+        klass = owner.get(f.name, cls)
+        if klass not in groups:
+            title = (inspect.getdoc(klass) or klass.__name__).splitlines()[0]
+            groups[klass] = parser.add_argument_group(title.rstrip("."))
+        target = groups[klass]
         kind, optional = _scalar_type(hints[f.name])
         flag = "--" + f.name.replace("_", "-")
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        help_text = docs.get(f.name, "")
+        help_text = docs.get(f.name, "").replace("%", "%%")
         choices = f.metadata.get("choices")
         if kind is bool:
-            parser.add_argument(
+            target.add_argument(
                 flag,
                 action=argparse.BooleanOptionalAction,
                 default=default,
                 help=f"{help_text} (default: {default})",
             )
             continue
-        parser.add_argument(
+        target.add_argument(
             flag,
             type=_none_or(kind) if optional else kind,
             default=default,

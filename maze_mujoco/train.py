@@ -19,6 +19,7 @@ import argparse
 import contextlib
 import csv
 import dataclasses
+import inspect
 import json
 import math
 import os
@@ -665,7 +666,7 @@ def load_policy(checkpoint: str | os.PathLike) -> Policy:
 def _config_parser(prog: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog,
-        description=TrainConfig.__doc__,
+        description=inspect.getdoc(TrainConfig),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_config_arguments(parser, TrainConfig)
