@@ -214,7 +214,10 @@ class RrdFile:
         self.tmp = self.path.with_name(self.path.name + ".partial")
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()))
         self.rec.set_log_time_enabled(False)  # the timelines that matter are set explicitly
-        self.rec.save(self.tmp, default_blueprint=blueprint)
+        try:
+            self.rec.save(self.tmp, default_blueprint=blueprint)
+        except RuntimeError as err:  # rerun reports a file it cannot create as RuntimeError
+            raise ValueError(f"cannot write {self.path}: {err}") from None
         self.rec.send_recording_name(name)
         self.closed = False
 
@@ -395,14 +398,25 @@ def log_map(
         static=static,
     )
     rec.log(
-        f"{POLICY}/labels",
+        f"{POLICY}/grid",
         rr.Boxes2D(
             centers=[map_point(cell) for cell in cells],
             half_sizes=[(0.5, 0.5)] * len(cells),
             colors=[40, 40, 40, 255],
+            draw_order=1.0,
+        ),
+        static=static,
+    )
+    # The viewer draws a label just below its point: anchor each near the top of its cell.
+    rec.log(
+        f"{POLICY}/labels",
+        rr.Points2D(
+            [(x, y - 0.32) for x, y in (map_point(cell) for cell in cells)],
+            radii=0.001,
+            colors=[255, 255, 255, 255],
             labels=labels,
             show_labels=True,
-            draw_order=1.0,
+            draw_order=3.0,
         ),
         static=static,
     )
@@ -430,7 +444,18 @@ def log_policy(
     return table
 
 
-def rollout_blueprint(camera: bool = False) -> rrb.Blueprint:
+def maze_eye(layout: Layout) -> rrb.EyeControls3D:
+    """A 3D eye south of the maze and high above it, so no wall hides a cell."""
+    width, height = layout.extent
+    size = max(width, height)
+    return rrb.EyeControls3D(
+        position=[0.0, -0.45 * height - 0.35 * size, 1.1 * size],
+        look_target=[0.0, -0.05 * height, 0.0],
+        eye_up=[0.0, 0.0, 1.0],
+    )
+
+
+def rollout_blueprint(layout: Layout, camera: bool = False) -> rrb.Blueprint:
     """The default layout: the 3D maze, the policy map, per-move and wheel time series."""
     right = [rrb.Spatial2DView(origin=POLICY, name="policy (value = max Q)")]
     if camera:
@@ -438,7 +463,7 @@ def rollout_blueprint(camera: bool = False) -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin=WORLD, name="maze"),
+                rrb.Spatial3DView(origin=WORLD, name="maze", eye_controls=maze_eye(layout)),
                 rrb.TextLogView(origin=MOVE_LOG, name="moves"),
                 row_shares=[3, 1],
             ),
@@ -742,11 +767,11 @@ def record_episodes(
         raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
     if max_moves < 1:
         raise ValueError(f"max_moves must be at least 1, got {max_moves}")
-    if camera_frames and camera_fps <= 0:
+    if not camera_fps > 0:
         raise ValueError(f"camera_fps must be positive, got {camera_fps}")
     size = dict(zip(("width", "height"), CAMERA_SIZE, strict=True)) if camera_frames else {}
     env = make_grid_env(layout, **size)
-    out = RrdFile(path, rollout_blueprint(camera_frames), f"{layout.name} rollout")
+    out = RrdFile(path, rollout_blueprint(layout, camera_frames), f"{layout.name} rollout")
     stats = RecordingStats(path=out.path)
     keep = False
     try:
@@ -949,9 +974,14 @@ class RecordConfig:
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     """``maze-mujoco record [CHECKPOINT] -o rollout.rrd``: record episodes to a Rerun file."""
-    from maze_mujoco.cli import add_config_arguments, config_from_args
+    from maze_mujoco.cli import (
+        ArgumentParser,
+        add_config_arguments,
+        check_output_file,
+        config_from_args,
+    )
 
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=prog,
         description=RecordConfig.__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -973,6 +1003,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     cfg = config_from_args(RecordConfig, ns)
     prog = parser.prog
     try:
+        check_output_file(ns.output)
         q_function, properties = None, {}
         layout = load_layout(cfg.layout or "seed")
         if ns.checkpoint is not None:

@@ -290,7 +290,7 @@ def test_policy_map_and_properties(rollout):
     r, layout = rollout["rows"], rollout["layout"]
     arrows = r["policy/arrows:static"][0]
     assert len(arrows["Arrows2D:origins"]) == len(layout.free_cells)
-    labels = r["policy/labels:static"][0]["Boxes2D:labels"]
+    labels = r["policy/labels:static"][0]["Points2D:labels"]
     assert len(labels) == layout.n_rows * layout.n_cols
     best = int(np.argmax(rollout["q"](layout.normalise(layout.start))))
     vectors = dict(
