@@ -407,7 +407,8 @@ def log_map(
         ),
         static=static,
     )
-    # The viewer draws a label just below its point: anchor each near the top of its cell.
+    # Values show on hover (colour already encodes them; drawn, they hide the arrows). The
+    # viewer puts a label just below its point: anchor each near the top of its cell.
     rec.log(
         f"{POLICY}/labels",
         rr.Points2D(
@@ -415,7 +416,7 @@ def log_map(
             radii=0.001,
             colors=[255, 255, 255, 255],
             labels=labels,
-            show_labels=True,
+            show_labels=False,
             draw_order=3.0,
         ),
         static=static,
