@@ -32,8 +32,22 @@ def measure(layout: str, moves: int, seed: int) -> dict[str, float]:
         episodes[-1][1].append(base.data.ctrl.copy())
 
     env.listeners.append(remember)
+
+    # The baseline: the same commands, the same states, only mj_step in the loop. The wrapper
+    # zeroes the wheels between moves, which the recorded commands already include. Each
+    # episode is replayed as soon as it ends, so drift in machine load hits both sides alike.
+    def replay(state: np.ndarray, commands: list[np.ndarray]) -> float:
+        mujoco.mj_setState(model, data, state, state_spec)
+        mujoco.mj_forward(model, data)
+        t0 = time.perf_counter()
+        for ctrl in commands:
+            data.ctrl[:] = ctrl
+            mujoco.mj_step(model, data, substeps)
+        return time.perf_counter() - t0
+
     sim_times, steps, wall, done = [], 0, 0.0, True
-    for _ in range(moves):
+    replay_wall, replay_steps = 0.0, 0
+    for k in range(moves):
         if done:
             start = env.layout.free_cells[rng.integers(len(env.layout.free_cells))]
             env.reset(seed=int(rng.integers(2**31)), options={"start_cell": start})
@@ -47,20 +61,10 @@ def measure(layout: str, moves: int, seed: int) -> dict[str, float]:
         sim_times.append(info["sim_time"])
         steps += info["physics_steps"]
         done = terminated or truncated
-
-    # The baseline: the same commands, the same states, only mj_step in the loop. The wrapper
-    # zeroes the wheels between moves, which the recorded commands already include.
+        if done or k == moves - 1:
+            replay_wall += replay(*episodes[-1])
+            replay_steps += len(episodes[-1][1]) * substeps
     env.listeners.clear()
-    replay_wall, replay_steps = 0.0, 0
-    for state, commands in episodes:
-        mujoco.mj_setState(model, data, state, state_spec)
-        mujoco.mj_forward(model, data)
-        t0 = time.perf_counter()
-        for ctrl in commands:
-            data.ctrl[:] = ctrl
-            mujoco.mj_step(model, data, substeps)
-        replay_wall += time.perf_counter() - t0
-        replay_steps += len(commands) * substeps
 
     return {
         "moves": moves,

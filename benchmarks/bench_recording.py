@@ -13,6 +13,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +61,47 @@ def unrecorded(
     return returns
 
 
+def measure(
+    layout_name: str = "walls",
+    episodes: int = 5,
+    epsilon: float = 0.3,
+    repeats: int = 5,
+    seed: int = 0,
+    camera: bool = False,
+) -> dict[str, Any]:
+    """Median wall seconds of the unrecorded and the recorded rollout, interleaved."""
+    layout = load_layout(layout_name)
+    q = optimal_q(layout)
+    plain, recorded = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.rrd"
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            base = unrecorded(layout, q, episodes, seed, epsilon, camera)
+            t1 = time.perf_counter()
+            stats = record_episodes(
+                layout, q, path, episodes=episodes, seed=seed, epsilon=epsilon,
+                camera_frames=camera,
+            )  # fmt: skip
+            t2 = time.perf_counter()
+            plain.append(t1 - t0)
+            recorded.append(t2 - t1)
+            if not np.allclose(base, stats.returns):
+                raise SystemExit(f"the two rollouts differ: {base} vs {stats.returns}")
+        size = path.stat().st_size
+    a, b = statistics.median(plain), statistics.median(recorded)
+    return {
+        "layout": layout.name,
+        "moves": sum(stats.moves),
+        "frames": stats.frames,
+        "camera_frames": stats.camera_frames,
+        "bytes": size,
+        "unrecorded_s": a,
+        "recorded_s": b,
+        "ratio": b / a,
+    }
+
+
 def main() -> None:
     """Time both sides ``--repeats`` times, interleaved, and print medians and the ratio."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -70,35 +112,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--camera", action="store_true", help="record camera frames too")
     args = parser.parse_args()
-    layout = load_layout(args.layout)
-    q = optimal_q(layout)
-    plain, recorded = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.rrd"
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            base = unrecorded(layout, q, args.episodes, args.seed, args.epsilon, args.camera)
-            t1 = time.perf_counter()
-            stats = record_episodes(
-                layout,
-                q,
-                path,
-                episodes=args.episodes,
-                seed=args.seed,
-                epsilon=args.epsilon,
-                camera_frames=args.camera,
-            )
-            t2 = time.perf_counter()
-            plain.append(t1 - t0)
-            recorded.append(t2 - t1)
-            if not np.allclose(base, stats.returns):
-                raise SystemExit(f"the two rollouts differ: {base} vs {stats.returns}")
-        size = path.stat().st_size
-    a, b = statistics.median(plain), statistics.median(recorded)
+    m = measure(args.layout, args.episodes, args.epsilon, args.repeats, args.seed, args.camera)
     print(
-        f"{layout.name}: {args.episodes} episodes, {sum(stats.moves)} moves, {stats.frames} robot "
-        f"frames, {stats.camera_frames} camera frames, file {size / 1e6:.2f} MB"
+        f"{m['layout']}: {args.episodes} episodes, {m['moves']} moves, {m['frames']} robot "
+        f"frames, {m['camera_frames']} camera frames, file {m['bytes'] / 1e6:.2f} MB"
     )
+    a, b = m["unrecorded_s"], m["recorded_s"]
     print(f"unrecorded {a:.3f} s   recorded {b:.3f} s   (median of {args.repeats})")
     print(f"recorded / unrecorded = {b / a:.3f}  (overhead {100 * (b / a - 1):+.1f}%)")
 

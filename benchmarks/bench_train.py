@@ -6,6 +6,7 @@ moves) after every learning move, on the same env, seeds and machine, one run at
 
     python benchmarks/bench_train.py                 # 10 seeds, physical seed maze
     python benchmarks/bench_train.py --env ideal --seeds 5 --json out.json
+    python benchmarks/bench_train.py --methods default,default:2,sb3   # preset:N = N envs
 
 SB3 gets the tutorial's hyperparameters (lr 1e-3, gamma 0.99, batch 64, buffer 20,000,
 learning from 1,000 moves, target sync every 500, two hidden layers of 128, one gradient step
@@ -16,6 +17,7 @@ gradient step does. Needs the bench extra: ``pip install -e .[bench]``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import sys
@@ -31,11 +33,13 @@ TUTORIAL_EPS_MOVES = 1_000 + 460
 """Moves at which the tutorial's epsilon (0.995 per step after 1,000 moves) reaches 0.1."""
 
 
-def run_preset(preset: str, env: str, layout: str, seed: int, budget: int) -> dict[str, Any]:
-    """One training run of a preset; moves and wall seconds to solve."""
+def run_preset(
+    preset: str, env: str, layout: str, seed: int, budget: int, envs: int = 1
+) -> dict[str, Any]:
+    """One training run of a preset on ``envs`` envs; moves and wall seconds to solve."""
     cfg = preset_config(
         preset, env=env, layout=layout, seed=seed, max_moves=budget, progress=False,
-        eval_episodes=1,
+        eval_episodes=1, envs=envs,
     )  # fmt: skip
     _, m = train(cfg)
     return {"moves": m["moves_to_solve"], "wall": m["wall_seconds_to_solve"]}
@@ -112,6 +116,32 @@ def stats(values: list[float | None]) -> dict[str, Any]:
     }
 
 
+def run_method(method: str, env: str, layout: str, seed: int, budget: int) -> dict[str, Any]:
+    """One run of ``method``: ``sb3``, a preset name, or ``preset:N`` for N envs."""
+    if method == "sb3":
+        return run_sb3(env, layout, seed, budget)
+    preset, _, envs = method.partition(":")
+    return run_preset(preset, env, layout, seed, budget, int(envs or 1))
+
+
+def compare(
+    methods: list[str], env: str, layout: str, seeds: int, budget: int, echo=print
+) -> dict[str, Any]:
+    """Every method on seeds ``0..seeds-1``, interleaved; the runs and their summary."""
+    torch.set_num_threads(1)  # the trainer's default; the same for SB3
+    results: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    for seed in range(seeds):
+        for method in methods:
+            r = run_method(method, env, layout, seed, budget)
+            results[method].append(r)
+            echo(f"seed {seed} {method:10s} moves {r['moves']} wall {r['wall']}")
+    summary = {
+        m: {"moves": stats([r["moves"] for r in rs]), "wall": stats([r["wall"] for r in rs])}
+        for m, rs in results.items()
+    }
+    return {"runs": results, "summary": summary}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run every method over the seeds and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -120,25 +150,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--layout", default="seed")
     parser.add_argument("--budget", type=int, default=10_000, help="moves per run")
     parser.add_argument(
-        "--methods", default="default,seed,sb3", help="comma-separated: default, seed, sb3"
+        "--methods",
+        default="default,seed,sb3",
+        help="comma-separated: default, seed, sb3; preset:N trains on N envs (default:2)",
     )
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)  # the trainer's default; the same for SB3
     methods = args.methods.split(",")
-    results: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
-    for seed in range(args.seeds):
-        for method in methods:
-            if method == "sb3":
-                r = run_sb3(args.env, args.layout, seed, args.budget)
-            else:
-                r = run_preset(method, args.env, args.layout, seed, args.budget)
-            results[method].append(r)
-            print(f"seed {seed} {method:8s} moves {r['moves']} wall {r['wall']}", flush=True)
-    summary = {
-        m: {"moves": stats([r["moves"] for r in rs]), "wall": stats([r["wall"] for r in rs])}
-        for m, rs in results.items()
-    }
+    echo = functools.partial(print, flush=True)
+    result = compare(methods, args.env, args.layout, args.seeds, args.budget, echo)
+    summary = result["summary"]
     print(f"\n{args.env} {args.layout!r} maze, {args.seeds} seeds, budget {args.budget} moves")
     print(f"{'method':10s} {'solved':>7s} {'moves med/min/max':>22s} {'wall s med/min/max':>24s}")
     for m, s in summary.items():
@@ -155,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"median wall to solve, {m} / sb3: {ratio:.2f}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
-            json.dump({"args": vars(args), "runs": results, "summary": summary}, f, indent=2)
+            json.dump({"args": vars(args), **result}, f, indent=2)
     return 0
 
 

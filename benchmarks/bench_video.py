@@ -19,6 +19,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -108,6 +109,40 @@ def recorder_fps(base, states: list[np.ndarray], width: int, height: int, camera
     return len(states) / elapsed
 
 
+def measure(
+    width: int = 640, height: int = 480, camera: str = "top", repeats: int = 5
+) -> dict[str, Any]:
+    """Median fps of the bare renderer and of the recorder, interleaved, and one whole episode."""
+    layout = load_layout("seed")
+    states = episode_states(layout, DEFAULT_FPS)
+    env = make_grid_env(layout, width=width, height=height)
+    base = env.unwrapped
+    base.reset(seed=0)
+    bare, rec = [], []
+    for _ in range(repeats):  # interleaved, so drift in machine load hits both
+        bare.append(bare_fps(base, states, width, height, camera))
+        rec.append(recorder_fps(base, states, width, height, camera))
+    env.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = write_episode_video(
+            layout, optimal_policy(layout), Path(tmp) / "optimal.mp4",
+            camera=camera, width=width, height=height,
+        )  # fmt: skip
+    b, r = statistics.median(bare), statistics.median(rec)
+    return {
+        "frames": len(states),
+        "bare_fps": b,
+        "recorder_fps": r,
+        "ratio": r / b,
+        "bare_runs": bare,
+        "recorder_runs": rec,
+        "episode": stats.episodes[0],
+        "sim_seconds": stats.sim_seconds,
+        "wall_seconds": stats.wall_seconds,
+        "video_frames": stats.frames,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=640)
@@ -115,37 +150,21 @@ def main() -> None:
     parser.add_argument("--camera", default="top", choices=("top", "follow"))
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    layout = load_layout("seed")
-    states = episode_states(layout, DEFAULT_FPS)
-    env = make_grid_env(layout, width=args.width, height=args.height)
-    base = env.unwrapped
-    base.reset(seed=0)
-
-    bare, rec = [], []
-    for _ in range(args.repeats):  # interleaved, so drift in machine load hits both
-        bare.append(bare_fps(base, states, args.width, args.height, args.camera))
-        rec.append(recorder_fps(base, states, args.width, args.height, args.camera))
-    b, r = statistics.median(bare), statistics.median(rec)
+    m = measure(args.width, args.height, args.camera, args.repeats)
+    b, r, bare, rec = m["bare_fps"], m["recorder_fps"], m["bare_runs"], m["recorder_runs"]
     print(
-        f"{len(states)} frames {args.width}x{args.height} camera {args.camera}, median of "
+        f"{m['frames']} frames {args.width}x{args.height} camera {args.camera}, median of "
         f"{args.repeats}"
     )
     print(f"  bare mujoco.Renderer  {b:7.1f} fps   ({', '.join(f'{x:.1f}' for x in bare)})")
     print(f"  recorder (+caption, H.264 mp4) {r:7.1f} fps   ({', '.join(f'{x:.1f}' for x in rec)})")
-    print(f"  ratio recorder / bare {r / b:.2f}")
-
-    with tempfile.TemporaryDirectory() as tmp:
-        stats = write_episode_video(
-            layout, optimal_policy(layout), Path(tmp) / "optimal.mp4",
-            camera=args.camera, width=args.width, height=args.height,
-        )  # fmt: skip
-    ep = stats.episodes[0]
+    print(f"  ratio recorder / bare {m['ratio']:.2f}")
+    ep = m["episode"]
     print(
-        f"optimal episode end to end: {ep.moves} moves, {ep.outcome}, {stats.sim_seconds:.2f} s "
-        f"sim, {stats.frames} frames in {stats.wall_seconds:.2f} s wall "
-        f"({stats.sim_seconds / stats.wall_seconds:.2f}x real time)"
+        f"optimal episode end to end: {ep.moves} moves, {ep.outcome}, {m['sim_seconds']:.2f} s "
+        f"sim, {m['video_frames']} frames in {m['wall_seconds']:.2f} s wall "
+        f"({m['sim_seconds'] / m['wall_seconds']:.2f}x real time)"
     )
-    env.close()
 
 
 if __name__ == "__main__":

@@ -4,13 +4,25 @@ A checkpoint is one ``torch.save`` of plain containers and tensors: the agent's 
 optimiser, replay buffer, counters and RNG state, the trainer's counters, the config and the
 layout it was trained on. Anything that is not such a file, or that was trained on another
 layout or network shape, raises :class:`CheckpointError` with a message for a person.
+
+Every run file that must survive a crash (``checkpoint.pt``, ``metrics.json``, ``config.json``)
+goes through :func:`atomic_write`: a temporary file in the same folder, flushed and fsynced,
+renamed over the old one, then the folder fsynced. A ``kill -9`` at any moment leaves either
+the old file or the new one under the name, never a part of one; a leftover ``*.tmp`` is never
+read and is replaced by the next save.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import pickle
+import re
+import warnings
+import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import torch
 
@@ -30,32 +42,92 @@ def checkpoint_path(path: str | os.PathLike) -> Path:
     return p / CHECKPOINT_NAME if p.is_dir() else p
 
 
-def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` to ``path`` atomically: a temporary file, flushed, then renamed."""
+def temp_path(path: str | os.PathLike) -> Path:
+    """The temporary name :func:`atomic_write` writes ``path`` under before renaming it."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    full = {"format": FORMAT, "version": VERSION, **payload}
-    with open(tmp, "wb") as f:
-        torch.save(full, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    return path.with_name(path.name + ".tmp")
+
+
+def _fsync_dir(folder: Path) -> None:
+    # The rename is durable only once the folder's entry is on disk; not every OS allows it.
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
+    """Write ``path`` all or nothing: ``write(file)`` to a temp file, fsync, rename, fsync dir."""
+    path = Path(path)
+    tmp = temp_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # also on Ctrl-C mid-write: never leave a half file behind a name
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(path.parent)
     return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_write`)."""
+    return atomic_write(path, lambda f: f.write(data))
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` as UTF-8 to ``path`` atomically (see :func:`atomic_write`)."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` as a checkpoint to ``path`` atomically (see :func:`atomic_write`)."""
+    full = {"format": FORMAT, "version": VERSION, **payload}
+    return atomic_write(path, lambda f: torch.save(full, f))
+
+
+def _refusal(file: Path, err: Exception) -> str:
+    """One line for a file ``torch.load`` would not read, naming why."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    blocked = re.search(r"GLOBAL (\S+)", str(err))
+    if isinstance(err, pickle.UnpicklingError) and blocked is not None:
+        return (
+            f"{file} was refused, not loaded: unpickling it would call {blocked[1]}; "
+            "a checkpoint holds only tensors and plain containers"
+        )
+    first = lines[0].split(". ")[0] if lines else type(err).__name__
+    return f"{file} is damaged or not a maze-mujoco checkpoint: {first[:160]}"
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """Read and validate a checkpoint file (or a run folder holding ``checkpoint.pt``)."""
     file = checkpoint_path(path)
     if not file.is_file():
-        raise CheckpointError(f"no checkpoint at {file}")
-    try:
-        data = torch.load(file, map_location="cpu", weights_only=True)
-    except Exception as err:  # a damaged or foreign file can fail in many ways inside torch
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        stopped_early = file.parent.is_dir() and (file.parent / "config.json").is_file()
+        why = " (the run stopped before its first checkpoint was saved)" if stopped_early else ""
+        raise CheckpointError(f"no checkpoint at {file}{why}")
+    # torch.save writes a zip archive. Anything else (a plain pickle, a file cut off before
+    # its zip directory) is refused here, so no unpickler ever sees it.
+    with open(file, "rb") as f:
+        head = f.read(2)
+    if not zipfile.is_zipfile(file):
+        if head[:1] == b"\x80":
+            raise CheckpointError(f"{file} is a plain pickle, not a checkpoint; it was not loaded")
         raise CheckpointError(
-            f"{file} is not a readable maze-mujoco checkpoint (damaged or another format): "
-            f"{first[:200]}"
-        ) from None
+            f"{file} is not a complete checkpoint (empty, cut off or another format)"
+        )
+    try:
+        with warnings.catch_warnings():  # torch warns about pickle protocols on foreign files
+            warnings.simplefilter("ignore")
+            data = torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as err:  # a damaged or foreign file can fail in many ways inside torch
+        raise CheckpointError(_refusal(file, err)) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{file} is not a maze-mujoco DQN checkpoint")
     if data.get("version") != VERSION:
@@ -65,6 +137,12 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise CheckpointError(f"{file} is incomplete: missing {', '.join(missing)}")
+    wrong = [k for k in REQUIRED_KEYS[2:] if not isinstance(data[k], dict)]
+    grid = data["layout"].get("grid") if "layout" not in wrong else None
+    if not (isinstance(grid, list | tuple) and grid and all(isinstance(r, str) for r in grid)):
+        wrong = wrong or ["layout"]
+    if wrong:
+        raise CheckpointError(f"{file} is damaged: malformed {', '.join(wrong)}")
     return data
 
 

@@ -12,11 +12,14 @@ import ast
 import dataclasses
 import importlib
 import inspect
+import os
 import sys
+import tempfile
 import textwrap
 import types
 import typing
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import Any, NoReturn, TypeVar
 
 C = TypeVar("C")
 
@@ -27,6 +30,29 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "record": ("maze_mujoco.recording:main", "record episodes to a Rerun .rrd file"),
     "export-scene": ("maze_mujoco.scene:main", "write a layout's scene as a standalone MJCF"),
 }
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser, but a bad flag is one line, ``PROG: error: ...``, and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def check_output_file(path: str | os.PathLike) -> Path:
+    """Raise ``ValueError`` unless a file can be created at ``path``; before any work is done."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"cannot write {path}: it is a folder")
+    if not path.parent.is_dir():
+        raise ValueError(f"cannot write {path}: {path.parent} is not a folder")
+    try:  # the one sure test of a folder's permissions, read-only mounts and quotas included
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=path.parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise ValueError(f"cannot write {path}: {err.strerror or err}") from None
+    return path
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -126,7 +152,7 @@ def config_from_args(cls: type[C], args: argparse.Namespace, **overrides: Any) -
 
 def parse_config(cls: type[C], argv: list[str] | None = None, prog: str | None = None) -> C:
     """Parse ``argv`` into the dataclass ``cls``; ``--help`` lists its documented fields."""
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=prog,
         description=inspect.getdoc(cls),
         formatter_class=argparse.RawDescriptionHelpFormatter,

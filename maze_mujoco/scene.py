@@ -8,7 +8,6 @@ robot drives onto trap and treasure cells exactly as onto free ones.
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from importlib.resources import files
@@ -220,14 +219,20 @@ def export_scene(layout: Layout, path: str | Path) -> Path:
     path = Path(path)
     xml = build_spec(layout).to_xml()
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(xml)
-    tmp.replace(path)
+    try:
+        tmp.write_text(xml)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     """``maze-mujoco export-scene``: write a layout's scene as MJCF for ``mujoco.viewer``."""
-    parser = argparse.ArgumentParser(
+    from maze_mujoco.cli import ArgumentParser, check_output_file
+
+    parser = ArgumentParser(
         prog=prog,
         description="Write the maze scene of a layout as a standalone MJCF file; open it with "
         "`python -m mujoco.viewer --mjcf FILE`.",
@@ -241,9 +246,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         layout = load_layout(args.layout)
-        out = Path(args.output)
-        if not out.parent.is_dir():
-            raise ValueError(f"{out.parent} is not an existing folder")
+        out = check_output_file(args.output)
         export_scene(layout, out)
     except (ValueError, OSError) as err:
         print(f"{parser.prog}: error: {err}", file=sys.stderr)

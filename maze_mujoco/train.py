@@ -11,6 +11,15 @@ last one that failed. Those evaluation moves are counted apart from training mov
 The final ``eval`` block measures the greedy policy from the start on the trained env, and from
 every free cell on the ideal grid env (each block names its env): on the physical env, a bad
 policy from every cell could cost thousands of physical moves for a number the grid answers.
+
+Moves come from ``--envs`` envs (:mod:`maze_mujoco.vector`), stored one by one with
+``DQNAgent.observe``: each move brings its gradient steps and counts towards the target sync,
+whichever env made it. One env steps in this process, and the learner learns from each move
+before it picks the next. N envs step in worker processes: each round the agent picks every
+env's action, the workers start simulating, and meanwhile the learner stores and learns from
+the previous round's moves, so the gradient steps overlap the physics and actions are picked
+one round before the latest moves are learned from. A seed and N give the same weights on
+every run.
 """
 
 from __future__ import annotations
@@ -23,9 +32,11 @@ import inspect
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -34,20 +45,23 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.vector import VectorEnv
 
 import maze_mujoco  # noqa: F401  (registers the envs)
 from maze_mujoco.agent import LOSSES, AgentConfig, DQNAgent, QNetwork
 from maze_mujoco.checkpoint import (
     CHECKPOINT_NAME,
     CheckpointError,
+    atomic_write_text,
     check_layout,
     check_network,
     checkpoint_path,
     load_checkpoint,
     save_checkpoint,
 )
-from maze_mujoco.cli import add_config_arguments
+from maze_mujoco.cli import ArgumentParser, add_config_arguments
 from maze_mujoco.layout import Cell, Layout, load_layout, text_map
+from maze_mujoco.vector import Transition, finish, make_vector_env, step_async, transitions
 
 ENV_IDS = {
     "physical": "maze_mujoco/TreasureMazeGrid-v0",
@@ -107,6 +121,10 @@ class TrainConfig(AgentConfig):
     """Write episode.rrd (Rerun recording of the final greedy episode) and training.rrd."""
     torch_threads: int = 1
     """CPU threads for torch: one is fastest for this small network, and deterministic."""
+    envs: int = 1
+    """Envs collecting moves: 1 runs in this process; N > 1 run in N worker processes that
+    simulate while the learner trains. Every env's move counts as a move (the budget, the
+    gradient steps per move and the target sync all count them)."""
 
     # The default preset: tuned on the ideal env (same transitions as the physical one).
     lr: float = 3e-3
@@ -144,7 +162,7 @@ def validate_config(cfg: TrainConfig) -> None:
     """Raise ``ValueError`` for settings that cannot train."""
     positive = (
         "hidden_size", "batch_size", "buffer_size", "target_sync_every", "max_moves",
-        "max_episode_moves", "eval_episodes", "checkpoint_every", "torch_threads",
+        "max_episode_moves", "eval_episodes", "checkpoint_every", "torch_threads", "envs",
     )  # fmt: skip
     for name in positive:
         if getattr(cfg, name) < 1:
@@ -158,6 +176,8 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--epsilon-decay must be in (0, 1], got {cfg.epsilon_decay}")
     if not 0.0 <= cfg.gamma <= 1.0:
         raise ValueError(f"--gamma must be in [0, 1], got {cfg.gamma}")
+    if not 0.0 < cfg.lr < math.inf:
+        raise ValueError(f"--lr must be a positive number, got {cfg.lr}")
 
 
 # --- envs and greedy evaluation --------------------------------------------------------------
@@ -300,7 +320,8 @@ class Run:
     config: TrainConfig
     layout: Layout
     agent: DQNAgent
-    env: gym.Env
+    env: VectorEnv
+    """The training envs (``--envs`` of them), reseeded from ``start_rng`` when training starts."""
     eval_env: gym.Env
     ideal_env: gym.Env
     run_dir: Path | None
@@ -317,9 +338,12 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
     if checkpoint is not None:
         check_layout(checkpoint, layout.grid, source=f"the checkpoint in {run_dir}")
         check_network(checkpoint, OBS_DIM, N_ACTIONS, cfg.hidden_size)
-    env = make_env(cfg.env, layout, cfg.max_episode_moves)
     eval_env = make_env(cfg.env, layout, cfg.max_episode_moves)
-    ideal_env = env if cfg.env == "ideal" else make_env("ideal", layout, cfg.max_episode_moves)
+    ideal_env = eval_env if cfg.env == "ideal" else make_env("ideal", layout, cfg.max_episode_moves)
+    # Before the agent: workers fork from a process that has not run torch yet.
+    env = make_vector_env(
+        ENV_IDS[cfg.env], layout, cfg.max_episode_moves, cfg.envs, random_start=cfg.random_start
+    )
     seeds = np.random.SeedSequence(cfg.seed).generate_state(4)
     agent = DQNAgent(cfg, OBS_DIM, N_ACTIONS, seed=int(seeds[0]))
     run = Run(
@@ -334,7 +358,6 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
         start_rng=np.random.default_rng(int(seeds[1])),
     )
     if checkpoint is None:
-        env.reset(seed=int(seeds[2]))
         eval_env.reset(seed=int(seeds[3]))
     else:
         try:
@@ -344,7 +367,7 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
         trainer = checkpoint["trainer"]
         run.state = TrainState(**trainer["state"])
         run.start_rng.bit_generator.state = trainer["start_rng"]
-        for name, e in (("env", env), ("eval_env", eval_env)):
+        for name, e in (("eval_env", eval_env),):  # the training envs reseed from start_rng
             if trainer["env_rng"].get(name) is not None:
                 e.unwrapped.np_random.bit_generator.state = trainer["env_rng"][name]
         run.resumed = True
@@ -353,10 +376,8 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
 
 def checkpoint_payload(run: Run) -> dict[str, Any]:
     """The checkpoint of ``run``: agent, trainer counters, env RNG states, config and layout."""
-    env_rng = {
-        name: e.unwrapped.np_random.bit_generator.state
-        for name, e in (("env", run.env), ("eval_env", run.eval_env))
-    }
+    # The training envs are not saved: they reseed from start_rng when training (re)starts.
+    env_rng = {"eval_env": run.eval_env.unwrapped.np_random.bit_generator.state}
     return {
         "config": asdict(run.config),
         "layout": {"name": run.layout.name, "grid": list(run.layout.grid)},
@@ -381,10 +402,28 @@ def save_run(run: Run) -> None:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` as indented JSON, atomically."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    """Write ``data`` as indented JSON, atomically (temp file, fsync, rename)."""
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
+
+
+def trim_episode_log(path: Path, episodes: int) -> None:
+    """Cut ``episodes.csv`` back to the header and rows ``1..episodes`` of a resumed checkpoint.
+
+    After a crash the log may run ahead of the last checkpoint (or end in a half row); resuming
+    replays those episodes, so their rows go, and the log again has one row per episode.
+    """
+    if not path.is_file():
+        return
+
+    def number(line: str) -> int:  # a half row (no line end) counts as past the checkpoint
+        head = line.split(",", 1)[0]
+        return int(head) if line.endswith("\n") and head.isdigit() else episodes + 1
+
+    with open(path, encoding="utf-8", newline="") as f:
+        lines = f.read().splitlines(keepends=True)
+    keep = lines[:1] + [line for line in lines[1:] if number(line) <= episodes]
+    if keep != lines:
+        atomic_write_text(path, "".join(keep))
 
 
 EPISODE_FIELDS = (
@@ -423,7 +462,8 @@ def train_run(run: Run) -> dict[str, Any]:
         log_path = run.run_dir / "episodes.csv"
         new = not (run.resumed and log_path.exists())
         mode = "w" if new else "a"
-        file = open(log_path, mode, newline="", encoding="utf-8")  # noqa: SIM115 (ExitStack)
+        # Line-buffered: each episode's row is on disk before the next, so a kill loses none.
+        file = open(log_path, mode, newline="", encoding="utf-8", buffering=1)  # noqa: SIM115
         writer = csv.writer(log.enter_context(file))
         if new:
             writer.writerow(EPISODE_FIELDS)
@@ -434,23 +474,36 @@ def train_run(run: Run) -> dict[str, Any]:
     done = state.solved and not cfg.keep_going
     state.stopped = "solved" if done else "running"
 
-    def new_episode() -> np.ndarray:
-        options = None
-        if cfg.random_start:
-            cells = layout.free_cells
-            options = {"start_cell": cells[int(run.start_rng.integers(len(cells)))]}
-        return run.env.reset(options=options)[0]
+    n = run.env.num_envs
+    ep_return, ep_len = [0.0] * n, [0] * n
+    wait = None
 
-    try:
-        obs = new_episode()
-        ep_return, ep_len = 0.0, 0
-        while not done and agent.moves < cfg.max_moves:
-            action = agent.act(obs)
-            next_obs, reward, terminated, truncated, info = run.env.step(action)
-            step_loss = agent.observe(obs, action, float(reward), next_obs, bool(terminated))
-            ep_return += float(reward)
-            ep_len += 1
-            obs = next_obs
+    def end_episode(t: Transition) -> None:
+        state.episodes += 1
+        state.returns.append(ep_return[t.env])
+        outcome = _outcome({"cell": t.cell}, layout, t.terminated, t.truncated)
+        status = progress_word(state.returns, state.solved)
+        if writer is not None:
+            writer.writerow(
+                (state.episodes, agent.moves, ep_len[t.env], round(ep_return[t.env], 3), outcome,
+                 round(agent.epsilon, 4), round(loss, 5), status,
+                 round(time.perf_counter() - t0, 3))
+            )  # fmt: skip
+        if bar is not None:
+            bar.set_postfix_str(_postfix(state, agent.epsilon, loss, status), refresh=False)
+        ep_return[t.env], ep_len[t.env] = 0.0, 0
+
+    def stop() -> bool:
+        return done or agent.moves >= cfg.max_moves
+
+    def learn(moves: list[Transition]) -> None:
+        nonlocal done, loss
+        for t in moves:
+            if stop():
+                return
+            step_loss = agent.observe(t.obs, t.action, t.reward, t.next_obs, t.terminated)
+            ep_return[t.env] += t.reward
+            ep_len[t.env] += 1
             if step_loss is not None:
                 loss = step_loss
                 if not state.solved and _solved_now(run, last_failed):
@@ -458,27 +511,33 @@ def train_run(run: Run) -> dict[str, Any]:
                     state.moves_to_solve = agent.moves
                     state.wall_seconds_to_solve = time.perf_counter() - t0
                     done = not cfg.keep_going
-            if terminated or truncated or done:
-                state.episodes += 1
-                state.returns.append(ep_return)
-                outcome = _outcome(info, layout, terminated, truncated)
-                status = progress_word(state.returns, state.solved)
-                if writer is not None:
-                    writer.writerow(
-                        (state.episodes, agent.moves, ep_len, round(ep_return, 3), outcome,
-                         round(agent.epsilon, 4), round(loss, 5), status,
-                         round(time.perf_counter() - t0, 3))
-                    )  # fmt: skip
-                if bar is not None:
-                    bar.set_postfix_str(_postfix(state, agent.epsilon, loss, status), refresh=False)
-                if not done:
-                    obs = new_episode()
-                ep_return, ep_len = 0.0, 0
+            if t.terminated or t.truncated or done:
+                end_episode(t)
             if bar is not None:
                 bar.update(1)
             if agent.moves % cfg.checkpoint_every == 0:
                 state.wall_seconds = time.perf_counter() - t0
                 save_run(run)
+
+    overlap = n > 1  # workers simulate while the learner learns; in process, nothing to overlap
+    try:
+        # Random start cells come from the envs' own RandomStart wrappers, seeded here.
+        obs, _ = run.env.reset(seed=int(run.start_rng.integers(2**31)))
+        pending: list[Transition] = []
+        while not stop():
+            if not overlap:  # one env: learn from its last move before picking the next
+                learn(pending)
+                if stop():
+                    break
+            actions = np.array([agent.act(o) for o in obs])
+            wait = step_async(run.env, actions)
+            if overlap:  # N envs: learn from the last round's moves while this round simulates
+                learn(pending)
+                if stop():
+                    break
+            result, wait = wait(), None
+            pending = transitions(obs, actions, result)
+            obs = result[0]
         state.stopped = "solved" if state.solved and not cfg.keep_going else "budget"
     except KeyboardInterrupt:
         state.stopped = "interrupted"
@@ -491,6 +550,7 @@ def train_run(run: Run) -> dict[str, Any]:
             bar.close()
         log.close()
         save_run(run)
+        finish(run.env, wait)
     metrics = run_metrics(run)
     if state.stopped != "interrupted":
         metrics["eval"] = evaluate(
@@ -664,7 +724,7 @@ def load_policy(checkpoint: str | os.PathLike) -> Policy:
 
 
 def _config_parser(prog: str | None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=prog,
         description=inspect.getdoc(TrainConfig),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -736,16 +796,28 @@ def setup_from_argv(argv: list[str] | None, prog: str | None) -> Run:
         if cfg.preset != saved.preset:
             raise ValueError("--preset cannot change on --resume")
         check_outputs(cfg)
-        return start_run(cfg, run_dir if run_dir.is_dir() else run_dir.parent, data)
+        run = start_run(cfg, run_dir if run_dir.is_dir() else run_dir.parent, data)
+        assert run.run_dir is not None
+        trim_episode_log(run.run_dir / "episodes.csv", run.state.episodes)
+        return run
     cfg = preset_config(flags.get("preset", "default"), **flags)
     validate_config(cfg)
     load_layout(cfg.layout)  # a bad layout fails before any folder is made
     make_env(cfg.env, load_layout(cfg.layout), cfg.max_episode_moves).close()
     check_outputs(cfg)
-    run_dir = prepare_run_dir(Path(cfg.out) if cfg.out else default_run_dir(cfg), cfg.overwrite)
+    run_dir = Path(cfg.out) if cfg.out else default_run_dir(cfg)
+    existed = run_dir.exists()
+    prepare_run_dir(run_dir, cfg.overwrite)
     cfg = dataclasses.replace(cfg, out=str(run_dir))
-    run = start_run(cfg, run_dir)
-    write_json(run_dir / "config.json", asdict(cfg))
+    try:
+        run = start_run(cfg, run_dir)
+        write_json(run_dir / "config.json", asdict(cfg))
+    except BaseException:
+        if not existed:  # leave nothing behind; rmdir only ever removes an empty folder
+            with contextlib.suppress(OSError):
+                (run_dir / "config.json").unlink(missing_ok=True)
+                run_dir.rmdir()
+        raise
     return run
 
 
@@ -764,15 +836,56 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         f"{what} on the {cfg.env} {run.layout.name!r} maze (optimal path "
         f"{run.layout.optimal_moves} moves), preset {cfg.preset}, seed {cfg.seed} -> {run.run_dir}"
     )
-    metrics = train_run(run)
-    if metrics["stopped"] == "interrupted":
-        print(f"interrupted: checkpoint saved; continue with --resume {run.run_dir}")
-        return 130
-    policy = Policy(run.agent.online, run.layout, cfg)
-    print(summary(metrics, run.layout, policy))
-    for path in write_episode_outputs(run.run_dir, policy, run.layout, cfg):
-        print(f"wrote {path}")
+    with stop_signals() as caught:
+        try:
+            metrics = train_run(run)
+        except KeyboardInterrupt:  # after the loop: in its last save or the final evaluation
+            save_run(run)
+            write_json(run.run_dir / "metrics.json", run_metrics(run))
+            metrics = {"stopped": "interrupted"}
+        if metrics["stopped"] == "interrupted":
+            print(f"interrupted: checkpoint saved; continue with --resume {run.run_dir}")
+            return interrupted_exit_code(caught)
+        policy = Policy(run.agent.online, run.layout, cfg)
+        print(summary(metrics, run.layout, policy))
+        try:
+            for path in write_episode_outputs(run.run_dir, policy, run.layout, cfg):
+                print(f"wrote {path}")
+        except KeyboardInterrupt:
+            print(f"interrupted while writing the final outputs; the run in {run.run_dir} is saved")
+            return interrupted_exit_code(caught)
     return 0
+
+
+@contextlib.contextmanager
+def stop_signals() -> Iterator[list[int]]:
+    """Treat SIGTERM like Ctrl-C while training: the trainer saves a checkpoint and stops.
+
+    The first SIGINT or SIGTERM raises ``KeyboardInterrupt``; later ones are ignored so they
+    cannot cut off the save that follows (a checkpoint is atomic, so ``kill -9`` stays safe).
+    Yields the list of signals caught; the previous handlers are restored on exit.
+    """
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught  # only the main thread may set handlers; leave the defaults
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        caught.append(signum)
+        if len(caught) == 1:
+            raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield caught
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def interrupted_exit_code(caught: list[int]) -> int:
+    """The shell's code for death by the first signal caught: 130 (SIGINT), 143 (SIGTERM)."""
+    return 128 + (caught[0] if caught else signal.SIGINT)
 
 
 def summary(metrics: dict[str, Any], layout: Layout, policy: Policy) -> str:
@@ -813,7 +926,7 @@ class EvaluateConfig:
 def evaluate_main(argv: list[str] | None = None, prog: str | None = None) -> int:
     """``maze-mujoco evaluate CHECKPOINT``: print the evaluation and the policy map."""
     prog = prog or "maze-mujoco evaluate"
-    parser = argparse.ArgumentParser(prog=prog, description=EvaluateConfig.__doc__)
+    parser = ArgumentParser(prog=prog, description=EvaluateConfig.__doc__)
     parser.add_argument("checkpoint", help="a checkpoint.pt file or a run folder holding one")
     add_config_arguments(parser, EvaluateConfig)
     ns = parser.parse_args(argv)

@@ -17,7 +17,6 @@ first imported and raises on a bad ``MUJOCO_GL``, so this module imports anyway 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import functools
 import math
@@ -595,10 +594,15 @@ class RenderConfig:
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     """``maze-mujoco render [CHECKPOINT] -o episode.mp4``: write episodes as a video."""
-    from maze_mujoco.cli import add_config_arguments, config_from_args
+    from maze_mujoco.cli import (
+        ArgumentParser,
+        add_config_arguments,
+        check_output_file,
+        config_from_args,
+    )
 
     prog = prog or "maze-mujoco render"
-    parser = argparse.ArgumentParser(prog=prog, description=RenderConfig.__doc__)
+    parser = ArgumentParser(prog=prog, description=RenderConfig.__doc__)
     parser.add_argument(
         "checkpoint", nargs="?", default=None,
         help="a checkpoint.pt file or a run folder holding one (default: random moves)",
@@ -610,9 +614,10 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     ns = parser.parse_args(argv)
     cfg = config_from_args(RenderConfig, ns)
     try:
+        check_output_file(cfg.output)
         check_gl()
         policy: Policy | None = None
-        max_moves = cfg.max_moves or 100
+        max_moves = 100 if cfg.max_moves is None else cfg.max_moves
         if ns.checkpoint is not None:
             if cfg.layout is not None:
                 raise ValueError("--layout is for random moves; a checkpoint drives its own maze")
@@ -620,7 +625,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
 
             trained = load_policy(ns.checkpoint)
             layout, policy = trained.layout, trained.action
-            max_moves = cfg.max_moves or trained.config.max_episode_moves
+            if cfg.max_moves is None:
+                max_moves = trained.config.max_episode_moves
         else:
             layout = load_layout(cfg.layout or "seed")
         stats = write_episode_video(
@@ -628,8 +634,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
             fps=cfg.fps, seed=cfg.seed, max_moves=max_moves, episodes=cfg.episodes,
             caption=cfg.caption,
         )  # fmt: skip
-    except (ValueError, RuntimeError) as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
+    except (ValueError, RuntimeError, OSError) as err:
+        print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
     who = "random moves" if policy is None else f"checkpoint {ns.checkpoint}"
     print(

@@ -1,0 +1,209 @@
+"""The benchmark suite: every figure against a baseline measured in the same run, one table.
+
+    python benchmarks/run.py           # quick: a few minutes on 2 cores
+    python benchmarks/run.py --full    # longer runs and 10 training seeds
+    python benchmarks/run.py --out FILE
+
+Runs, in this order, each module's ``measure``/``compare``: the physics share of a move
+(``bench_env``), pure env stepping with 1 and 2 envs against two bare ``mj_step`` processes
+(``bench_vector``), moves and wall seconds to solve the physical ``seed`` maze against SB3's
+DQN (``bench_train``), then the video recorder (``bench_video``) and Rerun (``bench_recording``)
+overheads. Whatever renders runs last, after every forked worker has come and gone. Prints one
+markdown table, with the machine and its load, and writes it to ``benchmarks/RESULTS.md``.
+Needs the bench extra (``pip install -e .[bench]``) for the SB3 rows.
+"""
+
+from __future__ import annotations
+
+import maze_mujoco  # noqa: F401  (first: without a display it sets MUJOCO_GL=egl for mujoco)
+
+# isort: split
+import argparse
+import os
+import platform
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import bench_env
+import bench_recording
+import bench_train
+import bench_vector
+import bench_video
+import gymnasium
+import mujoco
+import torch
+
+RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
+QUICK = {"moves": 1_000, "vector_moves": 600, "rounds": 3, "seeds": 3, "repeats": 3}
+FULL = {"moves": 4_000, "vector_moves": 2_000, "rounds": 5, "seeds": 10, "repeats": 5}
+BUDGET = 10_000
+"""Moves per training run before it counts as not solved."""
+
+
+def cpu_name() -> str:
+    """The CPU's model name, as the kernel reports it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> str:
+    """One line naming the machine and the software the figures belong to."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (
+        f"{cpu_name()}, {cores} cores, {platform.system()}; Python {platform.python_version()}, "
+        f"MuJoCo {mujoco.__version__}, torch {torch.__version__}, Gymnasium "
+        f"{gymnasium.__version__}"
+    )
+
+
+def load() -> str:
+    """The 1-minute load average: other work on the machine skews every speed figure."""
+    return f"{os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else "n/a"
+
+
+def fmt(x: float | None, spec: str = ".2f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or not b else a / b
+
+
+def run(full: bool, echo=print) -> str:
+    """Run the suite; returns the markdown (table and notes)."""
+    p = FULL if full else QUICK
+    rows: list[tuple[str, str, str, str, str]] = []
+    loads = [load()]
+    started = time.perf_counter()
+
+    echo("physics: random moves against a bare mj_step replay ...")
+    phys = bench_env.measure("seed", p["moves"], seed=0)
+    rows.append((
+        "physics steps/s during moves (physical `seed`)",
+        f"{phys['steps_per_s']:,.0f}",
+        f"bare `mj_step` replay {phys['raw_steps_per_s']:,.0f}",
+        fmt(phys["physics_ratio"], ".3f"),
+        ">= 0.9",
+    ))  # fmt: skip
+    rows.append((
+        "sim time per move, mean / max",
+        f"{phys['sim_s_per_move_mean']:.2f} s / {phys['sim_s_per_move_max']:.2f} s",
+        f"wall {1 / phys['moves_per_s'] * 1e3:.1f} ms per move",
+        f"{phys['sim_s_per_move_mean'] * phys['moves_per_s']:.0f}x real time",
+        "",
+    ))  # fmt: skip
+
+    echo("vector: two bare mj_step processes, then 1 and 2 envs ...")
+    bare = bench_vector.bare_scaling(seconds=2.0 if not full else 5.0)
+    vec = bench_vector.measure("physical", "seed", (1, 2), p["vector_moves"], p["rounds"])
+    scaling = vec[2] / vec[1]
+    rows.append((
+        "bare `mj_step`, 2 processes vs 1 (what the machine allows now)",
+        f"{bare[2]:,.0f} steps/s",
+        f"{bare[1]:,.0f} steps/s",
+        fmt(bare[2] / bare[1]),
+        "",
+    ))  # fmt: skip
+    rows.append((
+        "moves/s, 2 envs (worker processes) vs 1 (in process)",
+        f"{vec[2]:.0f}",
+        f"{vec[1]:.0f}",
+        fmt(scaling),
+        ">= 1.7",
+    ))  # fmt: skip
+    rows.append((
+        "lockstep ceiling for 2 envs: 2 x mean move / mean slower of 2 moves",
+        fmt(vec["ceiling"]),
+        "1-env move times, same run",
+        fmt(scaling / vec["ceiling"]),
+        "",
+    ))  # fmt: skip
+
+    echo(f"training: default preset on 1 and 2 envs and SB3, {p['seeds']} seeds ...")
+    methods = ["default", "default:2", "sb3"]
+    train = bench_train.compare(methods, "physical", "seed", p["seeds"], BUDGET, echo)["summary"]
+    sb3_moves, sb3_wall = train["sb3"]["moves"]["median"], train["sb3"]["wall"]["median"]
+    for method, label in (("default", "1 env"), ("default:2", "2 envs")):
+        s = train[method]
+        solved = f"{s['moves']['solved']}/{p['seeds']}"
+        rows.append((
+            f"moves to solve, median ({label}; solved {solved})",
+            fmt(s["moves"]["median"], ".0f"),
+            f"SB3 DQN {fmt(sb3_moves, '.0f')} ({train['sb3']['moves']['solved']}/{p['seeds']})",
+            fmt(ratio(s["moves"]["median"], sb3_moves)),
+            "",
+        ))  # fmt: skip
+        rows.append((
+            f"wall s to solve, median ({label})",
+            fmt(s["wall"]["median"]),
+            f"SB3 DQN {fmt(sb3_wall)}",
+            fmt(ratio(s["wall"]["median"], sb3_wall)),
+            "<= 10 s" if method == "default:2" else "",
+        ))  # fmt: skip
+    one, two = train["default"]["wall"]["median"], train["default:2"]["wall"]["median"]
+    rows.append((
+        "wall s to solve, median, 2 envs vs 1",
+        fmt(two),
+        f"1 env {fmt(one)}",
+        fmt(ratio(two, one)),
+        "< 1",
+    ))  # fmt: skip
+
+    echo("video recorder against a bare renderer ...")
+    video = bench_video.measure(repeats=p["repeats"])
+    rows.append((
+        "video: recorder fps (640x480, caption, H.264)",
+        f"{video['recorder_fps']:.0f}",
+        f"bare `mujoco.Renderer` {video['bare_fps']:.0f}",
+        fmt(video["ratio"]),
+        "",
+    ))  # fmt: skip
+    echo("Rerun recording against the same rollout unrecorded ...")
+    rec = bench_recording.measure(repeats=p["repeats"])
+    rows.append((
+        f"Rerun: recorded rollout wall s ({rec['moves']} moves, `walls`)",
+        f"{rec['recorded_s']:.2f}",
+        f"unrecorded {rec['unrecorded_s']:.2f}",
+        fmt(rec["ratio"]),
+        "",
+    ))  # fmt: skip
+    loads.append(load())
+
+    lines = [
+        f"`python benchmarks/run.py{' --full' if full else ''}`, "
+        f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {time.perf_counter() - started:.0f} s.",
+        "",
+        f"Machine: {machine()}. Load average {loads[0]} at the start, {loads[1]} at the end.",
+        "",
+        "| measure | result | baseline (same run) | ratio | target |",
+        "| --- | --- | --- | --- | --- |",
+        *(f"| {' | '.join(row)} |" for row in rows),
+        "",
+        f"Training: physical `seed` maze, default preset, seeds 0-{p['seeds'] - 1}, budget "
+        f"{BUDGET:,} moves; SB3 DQN with the tutorial's hyperparameters; solved = the greedy "
+        "episode from S is optimal on the physical env.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--full", action="store_true", help="the long version (10 seeds)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS.name}")
+    args = parser.parse_args(argv)
+    table = run(args.full, echo=lambda *a: print(*a, file=sys.stderr, flush=True))
+    print(table)
+    args.out.write_text(table, encoding="utf-8")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
