@@ -1,11 +1,13 @@
 """Moves per second of pure env stepping with 1 and N grid envs, measured in the same run.
 
-The trainer's own vector envs (``maze_mujoco.vector.make_vector_env``): one env steps in this
-process, N step in N worker processes. Random moves from random free cells, no learner, so the
-ratio is how the physics scales over the cores; rounds alternate so drift in machine load hits
-every side alike, and the median round is reported. Two ceilings, measured alongside: the
-bare ``mj_step`` steps per second of 1 and N processes stepping at once on this machine, and
-the lockstep ceiling (a vector step waits for its slowest move; :func:`lockstep_ceiling`).
+The trainer's own env pool (``maze_mujoco.vector.EnvPool``): one env steps in this process,
+N step in N worker processes, each on its own clock (a finished move gets its next action at
+once, whatever the other envs are doing). Random moves from random free cells, no learner, so
+the ratio is how the physics scales over the cores; rounds alternate so drift in machine load
+hits every side alike, and the median round is reported. Two references, measured alongside:
+the bare ``mj_step`` steps per second of 1 and N processes stepping at once on this machine,
+and the lockstep ceiling (what a vector env that waits for its slowest move could reach at
+best; :func:`lockstep_ceiling`).
 
     python benchmarks/bench_vector.py [--envs 1,2] [--moves 600] [--rounds 3] [--env physical]
 """
@@ -23,30 +25,40 @@ import numpy as np
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
 from maze_mujoco.train import ENV_IDS
-from maze_mujoco.vector import make_vector_env, step_async
+from maze_mujoco.vector import make_env_pool
 
 
-def step_times(env: str, layout: str, n: int, moves: int, seed: int = 0) -> np.ndarray:
-    """Wall seconds of each of about ``moves / n`` random vector steps on ``n`` envs."""
-    envs = make_vector_env(ENV_IDS[env], load_layout(layout), 100, n, random_start=True)
+def pool_moves(env: str, layout: str, n: int, moves: int, seed: int = 0) -> tuple[float, list]:
+    """Moves per second of ``moves`` random moves on ``n`` envs, and the one-env move times."""
+    pool = make_env_pool(ENV_IDS[env], load_layout(layout), 100, n, random_start=True)
     rng = np.random.default_rng(seed)
-    envs.reset(seed=seed)
-    step_async(envs, rng.integers(4, size=n))()  # warm up: the first step touches every page
-    times = np.empty(max(1, moves // n))
-    for k in range(len(times)):
-        t0 = time.perf_counter()
-        step_async(envs, rng.integers(4, size=n))()
-        times[k] = time.perf_counter() - t0
-    envs.close()
-    return times
+    for i, obs in enumerate(pool.reset(seed=seed)):
+        pool.send(i, obs, int(rng.integers(4)))
+    pool.wait()  # warm up: the first moves touch every page
+    pool.drain()
+    for i in range(n):
+        pool.send(i, np.zeros(2), int(rng.integers(4)))
+    done, times, t0 = 0, [], time.perf_counter()
+    last = t0
+    while done < moves:
+        for move in pool.wait():
+            done += 1
+            now = time.perf_counter()
+            times.append(now - last)
+            last = now
+            pool.send(move.env, move.following, int(rng.integers(4)))
+    elapsed = time.perf_counter() - t0
+    pool.close()
+    return done / elapsed, times
 
 
 def lockstep_ceiling(times: np.ndarray, n: int = 2) -> float:
-    """The most ``n`` envs stepped in lockstep can gain over one, from one env's move times.
+    """The most ``n`` envs stepped in lockstep could gain over one, from one env's move times.
 
-    Every vector step waits for its slowest env, so even with free cores and no overhead a
-    step of ``n`` moves takes the longest of ``n`` moves: ``n * mean / mean(max of n)``.
+    A lockstep vector step waits for its slowest env, so even with free cores and no overhead
+    a step of ``n`` moves takes the longest of ``n`` moves: ``n * mean / mean(max of n)``.
     """
+    times = np.asarray(times)
     groups = times[: len(times) // n * n].reshape(-1, n)
     return float(n * groups.mean() / groups.max(axis=1).mean())
 
@@ -57,22 +69,22 @@ def measure(
     envs: tuple[int, ...] = (1, 2),
     moves: int = 600,
     rounds: int = 3,
-) -> dict[int, float]:
+) -> dict:
     """Median moves per second for each count in ``envs``, over interleaved rounds.
 
     Key ``"ceiling"``: :func:`lockstep_ceiling` for ``max(envs)`` from the one-env move times.
     """
     runs: dict[int, list[float]] = {n: [] for n in envs}
-    single: list[np.ndarray] = []
+    single: list[float] = []
     for r in range(rounds):
         for n in envs:
-            times = step_times(env, layout, n, moves, seed=r)
-            runs[n].append(n * len(times) / times.sum())
+            rate, times = pool_moves(env, layout, n, moves, seed=r)
+            runs[n].append(rate)
             if n == 1:
-                single.append(times)
+                single.extend(times)
     result: dict = {n: statistics.median(v) for n, v in runs.items()}
     if single:
-        result["ceiling"] = lockstep_ceiling(np.concatenate(single), max(envs))
+        result["ceiling"] = lockstep_ceiling(np.array(single), max(envs))
     return result
 
 
@@ -124,7 +136,7 @@ def main() -> None:
             f"(bare mj_step, {n} processes: x{bare[n] / bare[counts[0]]:.2f})"
         )
     if ceiling is not None:
-        print(f"lockstep ceiling for {max(counts)} envs (slowest move per step): x{ceiling:.2f}")
+        print(f"lockstep ceiling for {max(counts)} envs (waiting for the slowest): x{ceiling:.2f}")
 
 
 if __name__ == "__main__":

@@ -119,7 +119,7 @@ def run(full: bool, echo=print) -> str:
         ">= 1.7",
     ))  # fmt: skip
     rows.append((
-        "lockstep ceiling for 2 envs: 2 x mean move / mean slower of 2 moves",
+        "lockstep ceiling for 2 envs (a vector env that waits for the slower move)",
         fmt(vec["ceiling"]),
         "1-env move times, same run",
         fmt(scaling / vec["ceiling"]),

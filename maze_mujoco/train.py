@@ -14,12 +14,11 @@ policy from every cell could cost thousands of physical moves for a number the g
 
 Moves come from ``--envs`` envs (:mod:`maze_mujoco.vector`), stored one by one with
 ``DQNAgent.observe``: each move brings its gradient steps and counts towards the target sync,
-whichever env made it. One env steps in this process, and the learner learns from each move
-before it picks the next. N envs step in worker processes: each round the agent picks every
-env's action, the workers start simulating, and meanwhile the learner stores and learns from
-the previous round's moves, so the gradient steps overlap the physics and actions are picked
-one round before the latest moves are learned from. A seed and N give the same weights on
-every run.
+whichever env made it. Every finished move is learned from before its env gets its next
+action. One env steps in this process; N envs step in worker processes, each on its own clock,
+so while the learner takes its gradient steps on one env's move, the others simulate. With one
+env a seed gives the same weights on every run; with more, the order in which moves arrive
+follows the workers' timing.
 """
 
 from __future__ import annotations
@@ -45,7 +44,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.vector import VectorEnv
 
 import maze_mujoco  # noqa: F401  (registers the envs)
 from maze_mujoco.agent import LOSSES, AgentConfig, DQNAgent, QNetwork
@@ -61,7 +59,7 @@ from maze_mujoco.checkpoint import (
 )
 from maze_mujoco.cli import ArgumentParser, add_config_arguments
 from maze_mujoco.layout import Cell, Layout, load_layout, text_map
-from maze_mujoco.vector import Transition, finish, make_vector_env, step_async, transitions
+from maze_mujoco.vector import EnvPool, Move, make_env_pool
 
 ENV_IDS = {
     "physical": "maze_mujoco/TreasureMazeGrid-v0",
@@ -320,7 +318,7 @@ class Run:
     config: TrainConfig
     layout: Layout
     agent: DQNAgent
-    env: VectorEnv
+    env: EnvPool
     """The training envs (``--envs`` of them), reseeded from ``start_rng`` when training starts."""
     eval_env: gym.Env
     ideal_env: gym.Env
@@ -341,7 +339,7 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
     eval_env = make_env(cfg.env, layout, cfg.max_episode_moves)
     ideal_env = eval_env if cfg.env == "ideal" else make_env("ideal", layout, cfg.max_episode_moves)
     # Before the agent: workers fork from a process that has not run torch yet.
-    env = make_vector_env(
+    env = make_env_pool(
         ENV_IDS[cfg.env], layout, cfg.max_episode_moves, cfg.envs, random_start=cfg.random_start
     )
     seeds = np.random.SeedSequence(cfg.seed).generate_state(4)
@@ -474,11 +472,11 @@ def train_run(run: Run) -> dict[str, Any]:
     done = state.solved and not cfg.keep_going
     state.stopped = "solved" if done else "running"
 
-    n = run.env.num_envs
+    pool = run.env
+    n = pool.num_envs
     ep_return, ep_len = [0.0] * n, [0] * n
-    wait = None
 
-    def end_episode(t: Transition) -> None:
+    def end_episode(t: Move) -> None:
         state.episodes += 1
         state.returns.append(ep_return[t.env])
         outcome = _outcome({"cell": t.cell}, layout, t.terminated, t.truncated)
@@ -496,48 +494,40 @@ def train_run(run: Run) -> dict[str, Any]:
     def stop() -> bool:
         return done or agent.moves >= cfg.max_moves
 
-    def learn(moves: list[Transition]) -> None:
+    def learn(t: Move) -> None:
+        """Store one move, learn from it, log its episode if it ended it."""
         nonlocal done, loss
-        for t in moves:
-            if stop():
-                return
-            step_loss = agent.observe(t.obs, t.action, t.reward, t.next_obs, t.terminated)
-            ep_return[t.env] += t.reward
-            ep_len[t.env] += 1
-            if step_loss is not None:
-                loss = step_loss
-                if not state.solved and _solved_now(run, last_failed):
-                    state.solved = True
-                    state.moves_to_solve = agent.moves
-                    state.wall_seconds_to_solve = time.perf_counter() - t0
-                    done = not cfg.keep_going
-            if t.terminated or t.truncated or done:
-                end_episode(t)
-            if bar is not None:
-                bar.update(1)
-            if agent.moves % cfg.checkpoint_every == 0:
-                state.wall_seconds = time.perf_counter() - t0
-                save_run(run)
+        step_loss = agent.observe(t.obs, t.action, t.reward, t.next_obs, t.terminated)
+        ep_return[t.env] += t.reward
+        ep_len[t.env] += 1
+        if step_loss is not None:
+            loss = step_loss
+            if not state.solved and _solved_now(run, last_failed):
+                state.solved = True
+                state.moves_to_solve = agent.moves
+                state.wall_seconds_to_solve = time.perf_counter() - t0
+                done = not cfg.keep_going
+        if t.terminated or t.truncated or done:
+            end_episode(t)
+        if bar is not None:
+            bar.update(1)
+        if agent.moves % cfg.checkpoint_every == 0:
+            state.wall_seconds = time.perf_counter() - t0
+            save_run(run)
 
-    overlap = n > 1  # workers simulate while the learner learns; in process, nothing to overlap
     try:
-        # Random start cells come from the envs' own RandomStart wrappers, seeded here.
-        obs, _ = run.env.reset(seed=int(run.start_rng.integers(2**31)))
-        pending: list[Transition] = []
+        # Random start cells come from the envs' own RandomStart wrappers, seeded here. Each
+        # finished move is learned from before its env gets its next action; the other envs
+        # simulate meanwhile (see maze_mujoco.vector).
+        for i, obs in enumerate(pool.reset(seed=int(run.start_rng.integers(2**31)))):
+            pool.send(i, obs, agent.act(obs))
         while not stop():
-            if not overlap:  # one env: learn from its last move before picking the next
-                learn(pending)
+            for move in pool.wait():
                 if stop():
                     break
-            actions = np.array([agent.act(o) for o in obs])
-            wait = step_async(run.env, actions)
-            if overlap:  # N envs: learn from the last round's moves while this round simulates
-                learn(pending)
-                if stop():
-                    break
-            result, wait = wait(), None
-            pending = transitions(obs, actions, result)
-            obs = result[0]
+                learn(move)
+                if not stop():
+                    pool.send(move.env, move.following, agent.act(move.following))
         state.stopped = "solved" if state.solved and not cfg.keep_going else "budget"
     except KeyboardInterrupt:
         state.stopped = "interrupted"
@@ -550,7 +540,7 @@ def train_run(run: Run) -> dict[str, Any]:
             bar.close()
         log.close()
         save_run(run)
-        finish(run.env, wait)
+        run.env.close()
     metrics = run_metrics(run)
     if state.stopped != "interrupted":
         metrics["eval"] = evaluate(

@@ -1,37 +1,40 @@
-"""N grid envs stepped together for training: random starts, worker processes, clean transitions.
+"""N grid envs for training, each on its own clock: random starts, worker processes, clean moves.
 
-The trainer collects from a Gymnasium vector env of the grid envs. One env runs in the
-trainer's process (``SyncVectorEnv``); two or more run in worker processes
-(``AsyncVectorEnv``), each simulating its move while the learner takes its gradient steps.
+The trainer collects from an :class:`EnvPool`. One env runs in the trainer's process; two or
+more run in worker processes, one env each, **not in lockstep**: the learner takes whichever
+move finishes first, learns from it, and at once sends that env its next action, so no env
+waits for a slower one (a lockstep vector step waits for the slowest of its moves, and physical
+moves vary from 0.1 s to 1.5 s of sim time: that caps two lockstep envs at about 1.5 times one).
+The price: with two or more envs the order in which moves arrive follows the workers' timing,
+so a seed gives the same weights on every run only with ``--envs 1``.
 
-- **Autoreset**: ``SAME_STEP``. A worker resets its env in the step that ends the episode and
-  returns the true last observation in ``info["final_obs"]``; :func:`transitions` puts that, not
-  the new episode's first observation, in the transition. No step is spent on a reset (as
-  ``NEXT_STEP`` would, with an ignored action), and no transition crosses an episode boundary.
-- **Random starts**: an autoreset passes no options, so :class:`RandomStart` picks the start
-  cell itself, from its own generator seeded by ``reset(seed=...)``: each env draws its own.
-- **Workers**: started with ``fork`` on Linux: two are up in about 0.1 s, against 0.5 s for
-  ``forkserver``/``spawn``, which re-import the main module (torch too, under ``train.py``) and
-  need an ``if __name__ == "__main__"`` guard in the calling script. Forked workers inherit
-  the parent's GL state and hang if they render after the parent made an EGL context; training
-  workers never render (no ``render_mode``), and the trainer probes GL in a child process
-  (``video.check_gl``) and builds its envs before anything renders, so ``fork`` is safe here;
-  pass ``context="forkserver"`` for envs that render. Elsewhere the platform's default start
-  method is used. Workers ignore Ctrl-C: the trainer catches it, saves, and closes them.
+- **Episode ends**: a worker resets its env in the step that ends the episode and returns
+  both the true last observation (stored in the replay buffer) and the new episode's first one
+  (acted on next), so no stored move ever joins two episodes.
+- **Random starts**: :class:`RandomStart` picks each episode's start cell from its own
+  generator seeded by ``reset(seed=...)``: each env draws its own.
+- **Workers**: started with ``fork`` on Linux (two are up in about 0.1 s, against 0.5 s for
+  ``forkserver``/``spawn``, which re-import the main module and need an ``if __name__ ==
+  "__main__"`` guard). Forked workers inherit the parent's GL state and hang if they render
+  after the parent made an EGL context; training workers never render, and the trainer probes
+  GL in a child process (``video.check_gl``) and builds its envs before anything renders.
+  Workers ignore Ctrl-C: the trainer catches it, saves, and closes them.
+
+The grid envs also work in Gymnasium's own ``SyncVectorEnv`` and ``AsyncVectorEnv`` (they
+pickle, and render lazily in the worker; use ``context="forkserver"`` for envs that render).
 """
 
 from __future__ import annotations
 
-import functools
+import dataclasses
+import multiprocessing as mp
+import multiprocessing.connection
 import signal
 import sys
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
 
 import maze_mujoco  # noqa: F401  (registers the envs, also in a worker that unpickles a factory)
 from maze_mujoco.layout import Cell, Layout
@@ -39,7 +42,8 @@ from maze_mujoco.layout import Cell, Layout
 WORKER_CONTEXT = "fork" if sys.platform.startswith("linux") else None
 """Start method of the workers: the fastest, and safe for workers that never render."""
 
-StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]
+CLOSE_TIMEOUT = 5.0
+"""Seconds a worker gets to finish its move and exit before it is terminated."""
 
 
 class RandomStart(gym.Wrapper):
@@ -81,109 +85,160 @@ class EnvFactory:
         return RandomStart(env) if self.random_start else env
 
 
-def make_vector_env(
-    env_id: str,
-    layout: Layout,
-    max_episode_steps: int,
-    n: int,
-    random_start: bool = False,
-    context: str | None = None,
-) -> VectorEnv:
-    """``n`` grid envs with ``SAME_STEP`` autoreset: in this process for one, else in workers."""
-    if n < 1:
-        raise ValueError(f"--envs must be at least 1, got {n}")
-    if n == 1:
-        factory = EnvFactory(env_id, layout, max_episode_steps, random_start)
-        return SyncVectorEnv([factory], autoreset_mode=AutoresetMode.SAME_STEP)
-    factory = EnvFactory(env_id, layout, max_episode_steps, random_start, in_worker=True)
-    return AsyncVectorEnv(
-        [factory] * n,
-        context=context or WORKER_CONTEXT,
-        autoreset_mode=AutoresetMode.SAME_STEP,
-    )
-
-
-def step_async(envs: VectorEnv, actions: np.ndarray) -> Callable[[], StepResult]:
-    """Start a step of ``envs``; returns the call that waits for its results.
-
-    Workers simulate between the two calls, so whatever the caller does in between (the
-    learner's gradient steps) overlaps the physics; an in-process env steps inside the wait.
-    """
-    if isinstance(envs, AsyncVectorEnv):
-        envs.step_async(actions)
-        return envs.step_wait
-    return functools.partial(envs.step, actions)
-
-
-def finish(envs: VectorEnv, wait: Callable[[], StepResult] | None) -> None:
-    """Collect a step still in flight (its results are dropped), then close ``envs``."""
-    if wait is not None:
-        wait()
-    envs.close()
-
-
 @dataclass
-class Transition:
-    """One env's move out of a vector step, with the episode's true last observation."""
+class Move:
+    """One env's finished move, as the replay buffer wants it, and where the env goes on from."""
 
     env: int
     obs: np.ndarray
     action: int
     reward: float
     next_obs: np.ndarray
+    """The move's true last observation, also when the episode ended with it."""
     terminated: bool
     truncated: bool
     cell: Cell
     """The cell the move ended on."""
+    following: np.ndarray
+    """The observation the env's next action is picked from: ``next_obs``, or after an episode
+    ended the first observation of the next one."""
 
 
-def env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
-    """Env ``i``'s own info out of a vector env's batched ``infos`` (keys with their masks)."""
-    out = {}
-    for key, value in infos.items():
-        mask = infos.get(f"_{key}")
-        if key.startswith("_") or (mask is not None and not mask[i]):
-            continue
-        out[key] = env_info(value, i) if isinstance(value, dict) else value[i]
-    return out
-
-
-def transitions(obs: np.ndarray, actions: np.ndarray, result: StepResult) -> list[Transition]:
-    """Split one ``SAME_STEP`` vector step into per-env transitions, in env order.
-
-    Where an episode ended, the returned observation already starts the next episode; the
-    transition takes the last one from ``info["final_obs"]`` instead, so it never joins two
-    episodes.
+def step_and_continue(env: gym.Env, action: int) -> tuple:
+    """Step ``env``; where the episode ends, reset it. The fields of a :class:`Move` after env
+    index, observation and action: ``(next_obs, reward, terminated, truncated, cell, following)``.
     """
-    next_obs, rewards, terminated, truncated, infos = result
-    out = []
-    for i in range(len(actions)):
-        info = env_info(infos, i)
-        end = bool(terminated[i] or truncated[i])
-        last = info["final_obs"] if end else next_obs[i]
-        cell = (info["final_info"] if end else info)["cell"]
-        out.append(
-            Transition(
-                env=i,
-                obs=obs[i],
-                action=int(actions[i]),
-                reward=float(rewards[i]),
-                next_obs=np.asarray(last, dtype=np.float32),
-                terminated=bool(terminated[i]),
-                truncated=bool(truncated[i]),
-                cell=tuple(int(x) for x in cell),
-            )
-        )
-    return out
+    obs, reward, terminated, truncated, info = env.step(action)
+    following = obs
+    if terminated or truncated:
+        following, _ = env.reset()
+    cell = tuple(int(x) for x in info["cell"])
+    return obs, float(reward), bool(terminated), bool(truncated), cell, following
 
 
-__all__ = [
-    "EnvFactory",
-    "RandomStart",
-    "Transition",
-    "env_info",
-    "finish",
-    "make_vector_env",
-    "step_async",
-    "transitions",
-]
+def _worker(pipe: mp.connection.Connection, factory: EnvFactory) -> None:
+    """A worker's loop: ``("reset", seed)`` -> first obs, ``("step", action)`` -> a move."""
+    env = factory()
+    try:
+        while True:
+            command, data = pipe.recv()
+            if command == "step":
+                pipe.send(step_and_continue(env, data))
+            elif command == "reset":
+                pipe.send(env.reset(seed=data)[0])
+            else:
+                break
+    except (EOFError, BrokenPipeError):
+        pass  # the trainer went away
+    finally:
+        env.close()
+
+
+class EnvPool:
+    """``n`` grid envs, each stepped on its own clock: in this process for one, else in workers.
+
+    :meth:`send` starts env ``i``'s move; :meth:`wait` blocks until at least one move has
+    finished and returns every finished one, in env order.
+    """
+
+    def __init__(self, factory: EnvFactory, n: int, context: str | None = None):
+        if n < 1:
+            raise ValueError(f"--envs must be at least 1, got {n}")
+        self.num_envs = n
+        self._obs: list[np.ndarray | None] = [None] * n
+        self._actions = [0] * n
+        self._busy: set[int] = set()
+        self._env: gym.Env | None = None
+        self._pipes: list[mp.connection.Connection] = []
+        self._procs: list = []
+        if n == 1:
+            self._env = factory()
+            return
+        ctx = mp.get_context(context or WORKER_CONTEXT)
+        worker_factory = dataclasses.replace(factory, in_worker=True)
+        for _ in range(n):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child, worker_factory), daemon=True)
+            proc.start()
+            child.close()
+            self._pipes.append(parent)
+            self._procs.append(proc)
+
+    def reset(self, seed: int) -> list[np.ndarray]:
+        """Reset every env, env ``i`` with seed ``seed + i``; their first observations."""
+        self.drain()
+        if self._env is not None:
+            return [self._env.reset(seed=seed)[0]]
+        for i, pipe in enumerate(self._pipes):
+            pipe.send(("reset", seed + i))
+        return [pipe.recv() for pipe in self._pipes]
+
+    def send(self, i: int, obs: np.ndarray, action: int) -> None:
+        """Start env ``i``'s move ``action``, picked from its observation ``obs``."""
+        self._obs[i], self._actions[i] = obs, int(action)
+        self._busy.add(i)
+        if self._env is None:
+            self._pipes[i].send(("step", int(action)))
+
+    def wait(self) -> list[Move]:
+        """Block until a move has finished; every finished move, in env order."""
+        if not self._busy:
+            return []
+        if self._env is not None:
+            ready = [0]
+            results = {0: step_and_continue(self._env, self._actions[0])}
+        else:
+            pipes = [self._pipes[i] for i in sorted(self._busy)]
+            mp.connection.wait(pipes)
+            ready = [i for i in sorted(self._busy) if self._pipes[i].poll()]
+            results = {i: self._pipes[i].recv() for i in ready}
+        moves = []
+        for i in ready:
+            self._busy.discard(i)
+            obs = np.asarray(self._obs[i], dtype=np.float32)
+            next_obs, reward, terminated, truncated, cell, following = results[i]
+            moves.append(
+                Move(i, obs, self._actions[i], reward, np.asarray(next_obs, dtype=np.float32),
+                     terminated, truncated, cell, following)
+            )  # fmt: skip
+        return moves
+
+    def drain(self) -> None:
+        """Wait for every move in flight and drop it."""
+        while self._busy:
+            self.wait()
+
+    def close(self) -> None:
+        """Finish the moves in flight, stop the workers (or close the in-process env)."""
+        if self._env is not None:
+            self._env.close()
+            self._busy.clear()
+            return
+        try:
+            self.drain()
+            for pipe in self._pipes:
+                pipe.send(("close", None))
+        except (EOFError, BrokenPipeError, OSError):
+            pass
+        for proc in self._procs:
+            proc.join(CLOSE_TIMEOUT)
+            if proc.is_alive():
+                proc.terminate()
+        for pipe in self._pipes:
+            pipe.close()
+        self._pipes, self._procs = [], []
+
+
+def make_env_pool(
+    env_id: str,
+    layout: Layout,
+    max_episode_steps: int,
+    n: int,
+    random_start: bool = False,
+    context: str | None = None,
+) -> EnvPool:
+    """``n`` grid envs of ``env_id`` on ``layout`` for the trainer."""
+    return EnvPool(EnvFactory(env_id, layout, max_episode_steps, random_start), n, context)
+
+
+__all__ = ["EnvFactory", "EnvPool", "Move", "RandomStart", "make_env_pool", "step_and_continue"]

@@ -1,4 +1,4 @@
-"""Vector envs: picklable grid envs, random starts, SAME_STEP transitions, training with N envs."""
+"""Vector envs: picklable grid envs, random starts, the trainer's env pool, training with N envs."""
 
 from __future__ import annotations
 
@@ -7,39 +7,31 @@ import pickle
 
 import numpy as np
 import pytest
-import torch
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
 from maze_mujoco.train import ENV_IDS, preset_config, train
-from maze_mujoco.vector import (
-    EnvFactory,
-    RandomStart,
-    env_info,
-    make_vector_env,
-    step_async,
-    transitions,
-)
+from maze_mujoco.vector import EnvFactory, EnvPool, RandomStart, step_and_continue
 
 
 def ideal(**kw):
     return preset_config("default", env="ideal", progress=False, eval_episodes=1, **kw)
 
 
-def rollout(envs, steps: int, seed: int = 0) -> list[tuple]:
-    """Random moves on ``envs``: every transition as plain numbers, in env order."""
-    rng = np.random.default_rng(seed)
-    obs, _ = envs.reset(seed=seed)
-    out = []
-    for _ in range(steps):
-        actions = rng.integers(4, size=envs.num_envs)
-        result = step_async(envs, actions)()
-        for t in transitions(obs, actions, result):
-            ends = (t.terminated, t.truncated, t.cell)
-            out.append((t.env, *t.obs, t.action, t.reward, *t.next_obs, *ends))
-        obs = result[0]
-    envs.close()
+def pool_rollout(pool: EnvPool, moves: int, seed: int = 0) -> dict[int, list[tuple]]:
+    """At least ``moves`` random moves of every env of ``pool``, each env's in order."""
+    rngs = [np.random.default_rng(seed + i) for i in range(pool.num_envs)]
+    out: dict[int, list[tuple]] = {i: [] for i in range(pool.num_envs)}
+    for i, obs in enumerate(pool.reset(seed=seed)):
+        pool.send(i, obs, int(rngs[i].integers(4)))
+    while min(len(v) for v in out.values()) < moves:
+        for m in pool.wait():
+            out[m.env].append(
+                (*m.obs, m.action, m.reward, *m.next_obs, m.terminated, m.truncated, m.cell)
+            )
+            pool.send(m.env, m.following, int(rngs[m.env].integers(4)))
+    pool.close()
     return out
 
 
@@ -47,24 +39,15 @@ def rollout(envs, steps: int, seed: int = 0) -> list[tuple]:
 
 
 def test_an_ended_episode_keeps_its_last_observation():
-    """SAME_STEP hands back the next episode's first obs; the transition must not use it."""
-    obs = np.array([[0.0, 0.0], [0.5, 0.5]], dtype=np.float32)
-    reset_obs = np.array([[0.25, 0.0], [0.5, 0.75]], dtype=np.float32)
-    infos = {
-        "cell": np.array([None, (2, 3)], dtype=object),
-        "_cell": np.array([True, True]),
-        "final_obs": np.array([np.array([1.0, 1.0], dtype=np.float32), None], dtype=object),
-        "_final_obs": np.array([True, False]),
-        "final_info": {"cell": np.array([(4, 4), None], dtype=object), "_cell": np.array([1, 0])},
-        "_final_info": np.array([True, False]),
-    }
-    result = (reset_obs, np.array([10.0, -0.1]), np.array([True, False]), np.zeros(2, bool), infos)
-    ended, going = transitions(obs, np.array([2, 1]), result)
-    assert ended.terminated and ended.cell == (4, 4) and ended.reward == 10.0
-    assert np.array_equal(ended.next_obs, [1.0, 1.0])  # not the reset observation
-    assert not going.terminated and np.array_equal(going.next_obs, reset_obs[1])
-    assert going.cell == (2, 3) and going.action == 1 and going.env == 1
-    assert env_info(infos, 1) == {"cell": (2, 3)}
+    """The move that ends an episode stores its own last obs, and the env goes on from a reset."""
+    env = make_grid_env("seed")
+    env.reset(seed=0, options={"start_cell": (4, 3)})
+    next_obs, reward, terminated, truncated, cell, following = step_and_continue(env, 1)
+    assert (reward, terminated, truncated, cell) == (10.0, True, False, (4, 4))
+    assert np.array_equal(next_obs, [1.0, 1.0])  # the treasure, not the new start
+    assert np.array_equal(following, [0.0, 0.0])  # the env was reset to S
+    next_obs, _, terminated, _, cell, following = step_and_continue(env, 1)
+    assert not terminated and cell == (0, 1) and np.array_equal(next_obs, following)
 
 
 def test_random_start_is_seeded_and_overridable():
@@ -96,21 +79,38 @@ def test_grid_envs_and_factories_pickle():
 
 
 @pytest.mark.parametrize("kind", ["ideal", "physical"])
-def test_workers_step_exactly_like_the_trainers_process(kind):
-    """Two envs in worker processes give the same transitions as the same two in-process."""
+def test_pool_workers_step_exactly_like_envs_in_process(kind):
+    """Each env of a two-worker pool makes the same moves as the same env stepped in process."""
     layout = load_layout("seed")
     factory = EnvFactory(ENV_IDS[kind], layout, 6, random_start=True)
-    mode = AutoresetMode.SAME_STEP
-    steps = 60 if kind == "ideal" else 12
-    here = rollout(SyncVectorEnv([factory] * 2, autoreset_mode=mode), steps)
-    workers = make_vector_env(ENV_IDS[kind], layout, 6, 2, random_start=True)
-    assert isinstance(workers, AsyncVectorEnv)
-    assert rollout(workers, steps) == here
-    # every stored move is a move of the grid: none joins the end of one episode to the next
-    for _, r, c, action, _, nr, nc, _, _, cell in here:
-        assert layout.move(layout.denormalise((r, c)), action) == layout.denormalise((nr, nc))
-        assert cell == layout.denormalise((nr, nc))
-    assert sum(t[7] or t[8] for t in here) >= 2  # episodes ended, and the envs autoreset
+    moves = 30 if kind == "ideal" else 7
+    workers = pool_rollout(EnvPool(factory, 2), moves)
+    for i in range(2):
+        alone = pool_rollout(EnvPool(factory, 1), moves, seed=i)[0]
+        assert workers[i][:moves] == alone[:moves]
+    for env_moves in workers.values():  # no stored move joins one episode to the next
+        for r, c, action, _, nr, nc, _, _, cell in env_moves:
+            assert layout.move(layout.denormalise((r, c)), action) == layout.denormalise((nr, nc))
+            assert cell == layout.denormalise((nr, nc))
+    assert sum(t[6] or t[7] for moves_ in workers.values() for t in moves_) >= 2
+
+
+def test_gymnasium_vector_envs_step_the_grid_env():
+    """The grid env in Gymnasium's own vector envs: in process and in workers, same moves."""
+    factory = EnvFactory(ENV_IDS["physical"], load_layout("seed"), 6, random_start=True)
+    results = []
+    for envs in (
+        SyncVectorEnv([factory] * 2, autoreset_mode=AutoresetMode.SAME_STEP),
+        AsyncVectorEnv([factory] * 2, autoreset_mode=AutoresetMode.SAME_STEP),
+    ):
+        obs, _ = envs.reset(seed=3)
+        rows = [obs.copy()]
+        for action in ([1, 2], [2, 1], [1, 1], [2, 2]):
+            obs, reward, terminated, truncated, _ = envs.step(np.array(action))
+            rows.append(np.concatenate([obs.ravel(), reward, terminated, truncated]))
+        envs.close()
+        results.append(np.concatenate([np.ravel(r) for r in rows]))
+    np.testing.assert_array_equal(*results)
 
 
 def test_workers_render_lazily_in_their_own_process():
@@ -145,12 +145,19 @@ def test_two_envs_train_to_solved_and_store_no_cross_episode_move():
         assert bool(terminated) == layout.is_terminal(nxt)
 
 
-def test_two_envs_same_seed_same_weights():
-    cfg = ideal(envs=2, seed=5, max_moves=300, keep_going=True)
+def test_one_env_same_seed_same_weights():
+    import torch
+
+    cfg = ideal(envs=1, seed=5, max_moves=300, keep_going=True)
     (a, m1), (b, m2) = train(cfg), train(cfg)
     for k, v in a.online.state_dict().items():
         assert torch.equal(v, b.online.state_dict()[k]), k
     assert m1["moves"] == m2["moves"] == 300 and m1["episodes"] == m2["episodes"]
+
+
+def test_two_envs_spread_the_moves_over_both():
+    agent, metrics = train(ideal(envs=2, seed=1, max_moves=400, keep_going=True))
+    assert metrics["moves"] == agent.moves == 400 and metrics["episodes"] > 4
 
 
 def test_envs_must_be_positive():
