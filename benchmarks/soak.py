@@ -11,6 +11,11 @@ it (one row per episode, line-buffered) and logs every row to a live ``TrainingR
 samples the process's resident memory (``VmRSS`` of ``/proc/self/status``), its open file
 descriptors (``/proc/self/fd``) and threads. The verdict compares the median of the last
 quarter of the samples with that of the first quarter. Linux only (``/proc``).
+
+A live recorder cuts a Rerun chunk per entity at every batching tick, and the file sink keeps
+each chunk's manifest entry in memory until it writes the footer. At Rerun's default tick
+(0.2 s) this soak grew about 2 MiB per 1,000 moves; ``TrainingRecorder.FLUSH_SECONDS`` (10 s)
+keeps it flat. Without the recorder, or with ``write_footer=False``, it was flat already.
 """
 
 from __future__ import annotations

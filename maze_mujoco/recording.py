@@ -207,12 +207,22 @@ def read_episode_log(path: str | os.PathLike) -> list[dict[str, Any]]:
 class RrdFile:
     """A recording stream that writes straight to a file: a temp name, renamed on close."""
 
-    def __init__(self, path: str | os.PathLike, blueprint: rrb.Blueprint, name: str):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        blueprint: rrb.Blueprint,
+        name: str,
+        flush_seconds: float | None = None,
+    ):
+        """``flush_seconds``: the SDK's batching tick (Rerun's default, 0.2 s, if None)."""
         self.path = Path(path)
         if not self.path.parent.is_dir():
             raise ValueError(f"cannot write {self.path}: {self.path.parent} is not a folder")
         self.tmp = self.path.with_name(self.path.name + ".partial")
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()))
+        batcher = None if flush_seconds is None else rr.ChunkBatcherConfig(flush_tick=flush_seconds)
+        self.rec = rr.RecordingStream(
+            APPLICATION_ID, recording_id=str(uuid.uuid4()), batcher_config=batcher
+        )
         self.rec.set_log_time_enabled(False)  # the timelines that matter are set explicitly
         try:
             self.rec.save(self.tmp, default_blueprint=blueprint)
@@ -865,14 +875,25 @@ def training_blueprint() -> rrb.Blueprint:
 
 
 class TrainingRecorder:
-    """Writes training curves straight to an ``.rrd`` file, one row per episode (flat memory)."""
+    """Writes training curves straight to an ``.rrd`` file, one row per episode (flat memory).
+
+    Fed live (a row per episode as training runs), chunks are cut every :attr:`FLUSH_SECONDS`
+    rather than every 0.2 s (Rerun's default tick). The file sink keeps a manifest entry per
+    chunk in memory until it writes the file's footer, and each tick cuts one chunk per entity,
+    however few rows it holds. At 0.2 s a live physical training run grew about 2 MiB per 1,000
+    moves (and wrote a file 6 times larger); at 10 s there are 50 times fewer chunks and the
+    growth is lost in the noise (``benchmarks/soak.py``). Fed all at once (:func:`record_training`)
+    chunks are cut by size, so the tick makes no difference.
+    """
 
     SERIES = ("return", "loss", "epsilon", "length")
+    FLUSH_SECONDS = 10.0
+    """Rerun batching tick: a live viewer of the file sees new episodes at most this late."""
 
     def __init__(
         self, path: str | os.PathLike, properties: Mapping[str, Mapping[str, Any]] | None = None
     ):
-        self.file = RrdFile(path, training_blueprint(), "training")
+        self.file = RrdFile(path, training_blueprint(), "training", self.FLUSH_SECONDS)
         self.file.send_properties({"versions": dict(package_versions()), **(properties or {})})
         self.rec = self.file.rec
         self._previous: Mapping[str, Any] | None = None
