@@ -309,6 +309,7 @@ class TrainState:
     wall_seconds_to_solve: float | None = None
     stopped: str = "running"
     returns: list[float] = field(default_factory=list)
+    """The last episodes' returns (two windows of RETURN_WINDOW, what the progress needs)."""
 
 
 @dataclass
@@ -479,6 +480,7 @@ def train_run(run: Run) -> dict[str, Any]:
     def end_episode(t: Move) -> None:
         state.episodes += 1
         state.returns.append(ep_return[t.env])
+        del state.returns[: -2 * RETURN_WINDOW]  # all the progress words look at: memory stays flat
         outcome = _outcome({"cell": t.cell}, layout, t.terminated, t.truncated)
         status = progress_word(state.returns, state.solved)
         if writer is not None:
