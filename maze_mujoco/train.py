@@ -303,6 +303,8 @@ class TrainState:
 
     episodes: int = 0
     eval_moves: int = 0
+    faults: int = 0
+    """Moves the physics truncated (divergence, a robot tipped over or stuck)."""
     solved: bool = False
     moves_to_solve: int | None = None
     wall_seconds: float = 0.0
@@ -481,7 +483,7 @@ def train_run(run: Run) -> dict[str, Any]:
         state.episodes += 1
         state.returns.append(ep_return[t.env])
         del state.returns[: -2 * RETURN_WINDOW]  # all the progress words look at: memory stays flat
-        outcome = _outcome({"cell": t.cell}, layout, t.terminated, t.truncated)
+        outcome = _outcome(t, layout)
         status = progress_word(state.returns, state.solved)
         if writer is not None:
             writer.writerow(
@@ -500,6 +502,7 @@ def train_run(run: Run) -> dict[str, Any]:
         """Store one move, learn from it, log its episode if it ended it."""
         nonlocal done, loss
         step_loss = agent.observe(t.obs, t.action, t.reward, t.next_obs, t.terminated)
+        state.faults += t.fault is not None
         ep_return[t.env] += t.reward
         ep_len[t.env] += 1
         if step_loss is not None:
@@ -573,6 +576,7 @@ def run_metrics(run: Run) -> dict[str, Any]:
         "moves": run.agent.moves,
         "train_steps": run.agent.train_steps,
         "eval_moves": s.eval_moves,
+        "faults": s.faults,
         "stopped": s.stopped,
         "env": run.config.env,
         "layout": run.layout.name,
@@ -582,10 +586,13 @@ def run_metrics(run: Run) -> dict[str, Any]:
     }
 
 
-def _outcome(info: dict, layout: Layout, terminated: bool, truncated: bool) -> str:
-    if terminated:
-        return "treasure" if tuple(info["cell"]) == layout.treasure else "trap"
-    return "timeout" if truncated else "stopped"
+def _outcome(move: Move, layout: Layout) -> str:
+    """How the episode that ``move`` ended ended, for ``episodes.csv``."""
+    if move.terminated:
+        return "treasure" if move.cell == layout.treasure else "trap"
+    if move.fault is not None:
+        return "fault"  # the physics failed (divergence, tipping, stuck): see metrics "faults"
+    return "timeout" if move.truncated else "stopped"
 
 
 def _postfix(state: TrainState, epsilon: float, loss: float, status: str) -> str:

@@ -102,18 +102,22 @@ class Move:
     following: np.ndarray
     """The observation the env's next action is picked from: ``next_obs``, or after an episode
     ended the first observation of the next one."""
+    fault: str | None = None
+    """Why the physics truncated the episode (``info["truncation_reason"]``), if it did."""
 
 
 def step_and_continue(env: gym.Env, action: int) -> tuple:
     """Step ``env``; where the episode ends, reset it. The fields of a :class:`Move` after env
-    index, observation and action: ``(next_obs, reward, terminated, truncated, cell, following)``.
+    index, observation and action: ``(next_obs, reward, terminated, truncated, cell, following,
+    fault)``.
     """
     obs, reward, terminated, truncated, info = env.step(action)
     following = obs
     if terminated or truncated:
         following, _ = env.reset()
     cell = tuple(int(x) for x in info["cell"])
-    return obs, float(reward), bool(terminated), bool(truncated), cell, following
+    fault = info.get("truncation_reason")
+    return obs, float(reward), bool(terminated), bool(truncated), cell, following, fault
 
 
 def _worker(pipe: mp.connection.Connection, factory: EnvFactory) -> None:
@@ -196,10 +200,10 @@ class EnvPool:
         for i in ready:
             self._busy.discard(i)
             obs = np.asarray(self._obs[i], dtype=np.float32)
-            next_obs, reward, terminated, truncated, cell, following = results[i]
+            next_obs, reward, terminated, truncated, cell, following, fault = results[i]
             moves.append(
                 Move(i, obs, self._actions[i], reward, np.asarray(next_obs, dtype=np.float32),
-                     terminated, truncated, cell, following)
+                     terminated, truncated, cell, following, fault)
             )  # fmt: skip
         return moves
 

@@ -462,7 +462,7 @@ def test_resume_trims_an_episode_log_that_ran_ahead(run_dir, tmp_path, capsys):
 def test_no_fault_crashes_a_training_run(monkeypatch):
     """Every 7th move diverges, every 11th is pushed over: each such move ends truncated with
     its reason, the next episode starts clean, and the run trains to its budget."""
-    real, faults, count = GridMoves.step, [], [0]
+    real, faults, count, reasons = GridMoves.step, [], [0], []
 
     def faulty_step(self, action):
         count[0] += 1
@@ -483,6 +483,8 @@ def test_no_fault_crashes_a_training_run(monkeypatch):
         finally:
             self.listeners.clear()
             self.base.data.xfrc_applied[:] = 0.0
+        if "truncation_reason" in result[4]:
+            reasons.append(result[4]["truncation_reason"])
         if len(fired) >= 3:  # a blocked move runs no physics, so nothing fired
             faults.append((kind, result[2], result[3], result[4]))
         return result
@@ -493,6 +495,8 @@ def test_no_fault_crashes_a_training_run(monkeypatch):
     )
     agent, metrics = train(cfg)
     assert metrics["moves"] == agent.moves == 300 and metrics["stopped"] == "budget"
+    # counted as faults, not called time-outs (``reasons`` also holds the eval env's moves)
+    assert 10 <= metrics["faults"] <= len(reasons)
     diverged = [f for f in faults if f[0] == "diverge"]
     pushed = [f for f in faults if f[0] == "push"]
     assert len(diverged) >= 10 and len(pushed) >= 5

@@ -42,11 +42,11 @@ def test_an_ended_episode_keeps_its_last_observation():
     """The move that ends an episode stores its own last obs, and the env goes on from a reset."""
     env = make_grid_env("seed")
     env.reset(seed=0, options={"start_cell": (4, 3)})
-    next_obs, reward, terminated, truncated, cell, following = step_and_continue(env, 1)
-    assert (reward, terminated, truncated, cell) == (10.0, True, False, (4, 4))
+    next_obs, reward, terminated, truncated, cell, following, fault = step_and_continue(env, 1)
+    assert (reward, terminated, truncated, cell, fault) == (10.0, True, False, (4, 4), None)
     assert np.array_equal(next_obs, [1.0, 1.0])  # the treasure, not the new start
     assert np.array_equal(following, [0.0, 0.0])  # the env was reset to S
-    next_obs, _, terminated, _, cell, following = step_and_continue(env, 1)
+    next_obs, _, terminated, _, cell, following, _ = step_and_continue(env, 1)
     assert not terminated and cell == (0, 1) and np.array_equal(next_obs, following)
 
 
