@@ -31,7 +31,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from maze_mujoco.recording import TrainingRecorder
+from maze_mujoco.recording import TrainingRecorder, episode_row
 from maze_mujoco.train import (
     Policy,
     prepare_run_dir,
@@ -64,16 +64,7 @@ def open_fds() -> int:
 
 def parse_row(header: list[str], line: str) -> dict[str, object]:
     """One ``episodes.csv`` row as a dict, numbers as numbers."""
-    row: dict[str, object] = {}
-    for key, text in zip(header, line.rstrip("\r\n").split(","), strict=True):
-        try:
-            row[key] = int(text)
-        except ValueError:
-            try:
-                row[key] = float(text)
-            except ValueError:
-                row[key] = text
-    return row
+    return episode_row(dict(zip(header, line.rstrip("\r\n").split(","), strict=True)))
 
 
 class Watcher(threading.Thread):

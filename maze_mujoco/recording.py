@@ -183,22 +183,24 @@ def flat_values(values: Mapping[str, Any], prefix: str = "") -> dict[str, str | 
     return out
 
 
+def episode_row(raw: Mapping[str, str]) -> dict[str, Any]:
+    """One row of ``episodes.csv`` (text per column) with numbers as numbers."""
+    row: dict[str, Any] = {}
+    for key, text in raw.items():
+        try:
+            row[key] = int(text)
+        except ValueError:
+            try:
+                row[key] = float(text)
+            except ValueError:
+                row[key] = text
+    return row
+
+
 def read_episode_log(path: str | os.PathLike) -> list[dict[str, Any]]:
     """The rows of a trainer's ``episodes.csv``, numbers as numbers."""
-    rows = []
     with open(path, newline="", encoding="utf-8") as f:
-        for raw in csv.DictReader(f):
-            row: dict[str, Any] = {}
-            for key, text in raw.items():
-                try:
-                    row[key] = int(text)
-                except ValueError:
-                    try:
-                        row[key] = float(text)
-                    except ValueError:
-                        row[key] = text
-            rows.append(row)
-    return rows
+        return [episode_row(raw) for raw in csv.DictReader(f)]
 
 
 # --- the file ------------------------------------------------------------------------------
