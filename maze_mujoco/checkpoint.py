@@ -6,25 +6,24 @@ layout it was trained on. Anything that is not such a file, or that was trained 
 layout or network shape, raises :class:`CheckpointError` with a message for a person.
 
 Every run file that must survive a crash (``checkpoint.pt``, ``metrics.json``, ``config.json``)
-goes through :func:`atomic_write`: a temporary file in the same folder, flushed and fsynced,
-renamed over the old one, then the folder fsynced. A ``kill -9`` at any moment leaves either
+goes through :func:`maze_mujoco.atomic.atomic_write`: a ``kill -9`` at any moment leaves either
 the old file or the new one under the name, never a part of one; a leftover ``*.tmp`` is never
 read and is replaced by the next save.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import pickle
 import re
 import warnings
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import torch
+
+from maze_mujoco import atomic
 
 CHECKPOINT_NAME = "checkpoint.pt"
 FORMAT = "maze-mujoco-dqn"
@@ -42,54 +41,10 @@ def checkpoint_path(path: str | os.PathLike) -> Path:
     return p / CHECKPOINT_NAME if p.is_dir() else p
 
 
-def temp_path(path: str | os.PathLike) -> Path:
-    """The temporary name :func:`atomic_write` writes ``path`` under before renaming it."""
-    path = Path(path)
-    return path.with_name(path.name + ".tmp")
-
-
-def _fsync_dir(folder: Path) -> None:
-    # The rename is durable only once the folder's entry is on disk; not every OS allows it.
-    with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
-    """Write ``path`` all or nothing: ``write(file)`` to a temp file, fsync, rename, fsync dir."""
-    path = Path(path)
-    tmp = temp_path(path)
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:  # also on Ctrl-C mid-write: never leave a half file behind a name
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_dir(path.parent)
-    return path
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_write`)."""
-    return atomic_write(path, lambda f: f.write(data))
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` as UTF-8 to ``path`` atomically (see :func:`atomic_write`)."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` as a checkpoint to ``path`` atomically (see :func:`atomic_write`)."""
+    """Write ``payload`` as a checkpoint to ``path`` atomically (:mod:`maze_mujoco.atomic`)."""
     full = {"format": FORMAT, "version": VERSION, **payload}
-    return atomic_write(path, lambda f: torch.save(full, f))
+    return atomic.atomic_write(path, lambda f: torch.save(full, f))
 
 
 def _refusal(file: Path, err: Exception) -> str:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import mujoco
 
+from maze_mujoco.atomic import atomic_write_text
 from maze_mujoco.layout import (
     CELL_SIZE,
     COLORS,
@@ -216,16 +217,7 @@ def build_model(layout: Layout) -> mujoco.MjModel:
 
 def export_scene(layout: Layout, path: str | Path) -> Path:
     """Write the compiled scene as one standalone MJCF file (no includes, no other files)."""
-    path = Path(path)
-    xml = build_spec(layout).to_xml()
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(xml)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_text(path, build_spec(layout).to_xml())
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:

@@ -47,10 +47,10 @@ import torch
 
 import maze_mujoco  # noqa: F401  (registers the envs)
 from maze_mujoco.agent import LOSSES, AgentConfig, DQNAgent, QNetwork
+from maze_mujoco.atomic import atomic_write_text
 from maze_mujoco.checkpoint import (
     CHECKPOINT_NAME,
     CheckpointError,
-    atomic_write_text,
     check_layout,
     check_network,
     checkpoint_path,

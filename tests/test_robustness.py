@@ -18,13 +18,8 @@ import torch
 
 from maze_mujoco import cli
 from maze_mujoco import train as train_module
-from maze_mujoco.checkpoint import (
-    CheckpointError,
-    atomic_write,
-    atomic_write_text,
-    load_checkpoint,
-    temp_path,
-)
+from maze_mujoco.atomic import atomic_write, atomic_write_text, temp_path
+from maze_mujoco.checkpoint import CheckpointError, load_checkpoint
 from maze_mujoco.grid import GridMoves
 from maze_mujoco.train import main, preset_config, train
 
@@ -267,7 +262,7 @@ def test_run_files_go_through_the_atomic_writer(tmp_path, monkeypatch):
         written.append(Path(path).name)
         return real(path, write)
 
-    monkeypatch.setattr("maze_mujoco.checkpoint.atomic_write", spy)
+    monkeypatch.setattr("maze_mujoco.atomic.atomic_write", spy)
     out = tmp_path / "run"
     assert (
         main(["--env", "ideal", "--out", str(out), "--max-moves", "60", "--keep-going", *QUIET])
