@@ -14,11 +14,14 @@ policy from every cell could cost thousands of physical moves for a number the g
 
 Moves come from ``--envs`` envs (:mod:`maze_mujoco.vector`), stored one by one with
 ``DQNAgent.observe``: each move brings its gradient steps and counts towards the target sync,
-whichever env made it. Every finished move is learned from before its env gets its next
-action. One env steps in this process; N envs step in worker processes, each on its own clock,
-so while the learner takes its gradient steps on one env's move, the others simulate. With one
-env a seed gives the same weights on every run; with more, the order in which moves arrive
-follows the workers' timing.
+whichever env made it. One env steps in this process, and each move is learned from before
+the env gets its next action, as in the tutorial. N envs step in worker processes, each on its
+own clock: a finished move's env gets its next action as soon as the move arrives, so it
+simulates while the learner takes the move's gradient steps (the action comes from a network
+at most the arrived moves behind). Starting moves even earlier, between gradient steps, made
+each move cheaper still but needed about a quarter more moves to solve. With one env a seed
+gives the same weights on every run; with more, the order in which moves arrive follows the
+workers' timing.
 """
 
 from __future__ import annotations
@@ -521,17 +524,21 @@ def train_run(run: Run) -> dict[str, Any]:
             save_run(run)
 
     try:
-        # Random start cells come from the envs' own RandomStart wrappers, seeded here. Each
-        # finished move is learned from before its env gets its next action; the other envs
-        # simulate meanwhile (see maze_mujoco.vector).
+        # Random start cells come from the envs' own RandomStart wrappers, seeded here. In
+        # process, a move is learned from before its env acts again; workers get their next
+        # action on arrival and simulate during the learning (see the module docstring).
         for i, obs in enumerate(pool.reset(seed=int(run.start_rng.integers(2**31)))):
             pool.send(i, obs, agent.act(obs))
         while not stop():
-            for move in pool.wait():
+            moves = pool.wait()
+            if pool.in_workers:  # each env that finished simulates its next move meanwhile
+                for move in moves:
+                    pool.send(move.env, move.following, agent.act(move.following))
+            for move in moves:
                 if stop():
                     break
                 learn(move)
-                if not stop():
+                if not pool.in_workers and not stop():  # in process: act after learning
                     pool.send(move.env, move.following, agent.act(move.following))
         state.stopped = "solved" if state.solved and not cfg.keep_going else "budget"
     except KeyboardInterrupt:

@@ -1,10 +1,11 @@
 """N grid envs for training, each on its own clock: random starts, worker processes, clean moves.
 
 The trainer collects from an :class:`EnvPool`. One env runs in the trainer's process; two or
-more run in worker processes, one env each, **not in lockstep**: the learner takes whichever
-move finishes first, learns from it, and at once sends that env its next action, so no env
-waits for a slower one (a lockstep vector step waits for the slowest of its moves, and physical
-moves vary from 0.1 s to 1.5 s of sim time: that caps two lockstep envs at about 1.5 times one).
+more run in worker processes, one env each, **not in lockstep**: the trainer takes whichever
+moves have finished, at once sends those envs their next actions, then learns from the moves
+while the envs simulate. No env waits for a slower one (a lockstep vector step waits for the
+slowest of its moves, and physical moves vary from 0.1 s to 1.5 s of sim time: that caps two
+lockstep envs at about 1.5 times one), nor for the learner's gradient steps.
 The price: with two or more envs the order in which moves arrive follows the workers' timing,
 so a seed gives the same weights on every run only with ``--envs 1``.
 
@@ -142,7 +143,8 @@ class EnvPool:
     """``n`` grid envs, each stepped on its own clock: in this process for one, else in workers.
 
     :meth:`send` starts env ``i``'s move; :meth:`wait` blocks until at least one move has
-    finished and returns every finished one, in env order.
+    finished and returns every finished one, in env order; :meth:`poll` returns them without
+    blocking.
     """
 
     def __init__(self, factory: EnvFactory, n: int, context: str | None = None):
@@ -168,6 +170,16 @@ class EnvPool:
             self._pipes.append(parent)
             self._procs.append(proc)
 
+    @property
+    def in_workers(self) -> bool:
+        """True if the envs step in worker processes (concurrently with this one)."""
+        return self._env is None
+
+    @property
+    def in_flight(self) -> int:
+        """Moves started with :meth:`send` and not yet returned by :meth:`wait`/:meth:`poll`."""
+        return len(self._busy)
+
     def reset(self, seed: int) -> list[np.ndarray]:
         """Reset every env, env ``i`` with seed ``seed + i``; their first observations."""
         self.drain()
@@ -189,23 +201,22 @@ class EnvPool:
         if not self._busy:
             return []
         if self._env is not None:
-            ready = [0]
-            results = {0: step_and_continue(self._env, self._actions[0])}
-        else:
-            pipes = [self._pipes[i] for i in sorted(self._busy)]
-            mp.connection.wait(pipes)
-            ready = [i for i in sorted(self._busy) if self._pipes[i].poll()]
-            results = {i: self._pipes[i].recv() for i in ready}
-        moves = []
-        for i in ready:
-            self._busy.discard(i)
-            obs = np.asarray(self._obs[i], dtype=np.float32)
-            next_obs, reward, terminated, truncated, cell, following, fault = results[i]
-            moves.append(
-                Move(i, obs, self._actions[i], reward, np.asarray(next_obs, dtype=np.float32),
-                     terminated, truncated, cell, following, fault)
-            )  # fmt: skip
-        return moves
+            return [self._move(0, step_and_continue(self._env, self._actions[0]))]
+        mp.connection.wait([self._pipes[i] for i in self._busy])
+        return self.poll()
+
+    def poll(self) -> list[Move]:
+        """Every move the workers have finished, without blocking (none for an in-process env,
+        which steps in :meth:`wait`)."""
+        ready = [i for i in sorted(self._busy) if self._env is None and self._pipes[i].poll()]
+        return [self._move(i, self._pipes[i].recv()) for i in ready]
+
+    def _move(self, i: int, result: tuple) -> Move:
+        self._busy.discard(i)
+        next_obs, reward, terminated, truncated, cell, following, fault = result
+        obs, next_obs = np.asarray(self._obs[i], np.float32), np.asarray(next_obs, np.float32)
+        return Move(i, obs, self._actions[i], reward, next_obs, terminated, truncated, cell,
+                    following, fault)  # fmt: skip
 
     def drain(self) -> None:
         """Wait for every move in flight and drop it."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import pickle
+import time
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
-from maze_mujoco.train import ENV_IDS, preset_config, train
+from maze_mujoco.train import ENV_IDS, preset_config, start_run, train, train_run
 from maze_mujoco.vector import EnvFactory, EnvPool, RandomStart, step_and_continue
 
 
@@ -143,6 +144,47 @@ def test_two_envs_train_to_solved_and_store_no_cross_episode_move():
         assert not layout.is_terminal(cell)  # no move starts where an episode ended
         assert layout.move(cell, int(action)) == nxt  # nor lands on the next one's start
         assert bool(terminated) == layout.is_terminal(nxt)
+
+
+@pytest.mark.parametrize(("envs", "simulating"), [(1, 0), (2, 2)])
+def test_workers_simulate_while_the_learner_learns(envs, simulating, monkeypatch):
+    """In process a move is learned from before its env acts again (the tutorial's order); with
+    workers every env has its next move in flight while the learner learns."""
+    run = start_run(ideal(envs=envs, seed=2, max_moves=200, keep_going=True))
+    in_flight: list[int] = []
+    observe = run.agent.observe
+
+    def watched(*args, **kwargs):
+        in_flight.append(run.env.in_flight)
+        return observe(*args, **kwargs)
+
+    monkeypatch.setattr(run.agent, "observe", watched)
+    train_run(run)
+    assert len(in_flight) == 200 and set(in_flight) == {simulating}
+
+
+def test_pool_poll_does_not_block():
+    layout = load_layout("seed")
+    alone = EnvPool(EnvFactory(ENV_IDS["ideal"], layout, 6), 1)
+    obs = alone.reset(seed=0)[0]
+    alone.send(0, obs, 3)
+    assert alone.poll() == [] and alone.in_flight == 1  # in process, moves happen in wait()
+    assert [m.action for m in alone.wait()] == [3] and alone.in_flight == 0
+    alone.close()
+    pool = EnvPool(EnvFactory(ENV_IDS["ideal"], layout, 6), 2)
+    try:
+        obs = pool.reset(seed=0)
+        assert pool.poll() == []  # nothing in flight
+        pool.send(1, obs[1], 3)
+        moves: list = []
+        for _ in range(1_000):
+            moves += pool.poll()
+            if moves:
+                break
+            time.sleep(0.005)
+        assert [(m.env, m.action) for m in moves] == [(1, 3)] and pool.in_flight == 0
+    finally:
+        pool.close()
 
 
 def test_one_env_same_seed_same_weights():
