@@ -24,6 +24,7 @@ import sys
 import time
 from typing import Any
 
+import numpy as np
 import torch
 
 from maze_mujoco.layout import load_layout
@@ -116,6 +117,36 @@ def stats(values: list[float | None]) -> dict[str, Any]:
     }
 
 
+def median_ratio_interval(
+    a: list[float], b: list[float], draws: int = 5_000, seed: int = 0
+) -> tuple[float, float]:
+    """95% bootstrap interval of ``median(a) / median(b)``: both samples redrawn with replacement.
+
+    Moves to solve spread over a factor of ten between seeds, so a ratio of two medians needs its
+    interval to say whether a difference is real.
+    """
+    rng = np.random.default_rng(seed)
+    xa, xb = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    ra = np.median(rng.choice(xa, (draws, xa.size)), axis=1)
+    rb = np.median(rng.choice(xb, (draws, xb.size)), axis=1)
+    low, high = np.percentile(ra / rb, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def training_rate(env: str, layout: str, envs: int, moves: int, seed: int = 0) -> float:
+    """Training moves per second over ``moves`` moves of the default preset on ``envs`` envs.
+
+    The whole training loop (physics, gradient steps, the solved checks until solved), kept
+    going to the budget so every run learns from the same number of moves.
+    """
+    cfg = preset_config(
+        "default", env=env, layout=layout, seed=seed, max_moves=moves, keep_going=True,
+        progress=False, eval_episodes=1, envs=envs,
+    )  # fmt: skip
+    _, m = train(cfg)
+    return m["moves"] / m["wall_seconds"]
+
+
 def run_method(method: str, env: str, layout: str, seed: int, budget: int) -> dict[str, Any]:
     """One run of ``method``: ``sb3``, a preset name, or ``preset:N`` for N envs."""
     if method == "sb3":
@@ -174,6 +205,15 @@ def main(argv: list[str] | None = None) -> int:
             if m != "sb3" and summary[m]["wall"]["median"]:
                 ratio = summary[m]["wall"]["median"] / summary["sb3"]["wall"]["median"]
                 print(f"median wall to solve, {m} / sb3: {ratio:.2f}")
+    for m in methods:  # preset:N against the same preset on one env
+        base = m.partition(":")[0]
+        if m != base and base in result["runs"]:
+            walls = [[r["wall"] for r in result["runs"][k] if r["wall"] is not None]
+                     for k in (m, base)]  # fmt: skip
+            if all(walls):
+                low, high = median_ratio_interval(*walls)
+                ratio = statistics.median(walls[0]) / statistics.median(walls[1])
+                print(f"median wall to solve, {m} / {base}: {ratio:.2f} (95% {low:.2f}-{high:.2f})")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump({"args": vars(args), **result}, f, indent=2)

@@ -21,6 +21,7 @@ import maze_mujoco  # noqa: F401  (first: without a display it sets MUJOCO_GL=eg
 import argparse
 import os
 import platform
+import statistics
 import sys
 import time
 from datetime import datetime, timezone
@@ -36,8 +37,26 @@ import mujoco
 import torch
 
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
-QUICK = {"moves": 1_000, "vector_moves": 600, "rounds": 3, "seeds": 3, "repeats": 3}
-FULL = {"moves": 4_000, "vector_moves": 2_000, "rounds": 5, "seeds": 10, "repeats": 5}
+QUICK = {
+    "moves": 1_000,
+    "vector_moves": 600,
+    "rounds": 3,
+    "train_moves": 600,
+    "seeds": 5,
+    "sb3_seeds": 3,
+    "repeats": 3,
+}
+FULL = {
+    "moves": 4_000,
+    "vector_moves": 2_000,
+    "rounds": 5,
+    "train_moves": 1_500,
+    "seeds": 30,
+    "sb3_seeds": 10,
+    "repeats": 5,
+}
+"""Sizes. ``seeds`` trains the default preset on 1 and on 2 envs: moves to solve spread over a
+factor of ten between seeds, so telling the two apart takes about 30; SB3 gets ``sb3_seeds``."""
 BUDGET = 10_000
 """Moves per training run before it counts as not solved."""
 
@@ -126,17 +145,36 @@ def run(full: bool, echo=print) -> str:
         "",
     ))  # fmt: skip
 
-    echo(f"training: default preset on 1 and 2 envs and SB3, {p['seeds']} seeds ...")
-    methods = ["default", "default:2", "sb3"]
-    train = bench_train.compare(methods, "physical", "seed", p["seeds"], BUDGET, echo)["summary"]
+    echo(f"training rate: {p['train_moves']} moves with learning on 1 and 2 envs ...")
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    for r in range(p["rounds"]):
+        for n in (1, 2):
+            rates[n].append(bench_train.training_rate("physical", "seed", n, p["train_moves"], r))
+    rate1, rate2 = statistics.median(rates[1]), statistics.median(rates[2])
+    rows.append((
+        "training moves/s (physics + 4 gradient steps per move), 2 envs vs 1",
+        f"{rate2:.0f}",
+        f"{rate1:.0f}",
+        fmt(rate2 / rate1),
+        "",
+    ))  # fmt: skip
+
+    echo(f"training: default preset on 1 and 2 envs, {p['seeds']} seeds; SB3, "
+         f"{p['sb3_seeds']} ...")  # fmt: skip
+    runs = bench_train.compare(["default", "default:2"], "physical", "seed", p["seeds"], BUDGET,
+                               echo)["runs"]  # fmt: skip
+    runs |= bench_train.compare(["sb3"], "physical", "seed", p["sb3_seeds"], BUDGET, echo)["runs"]
+    train = {m: {k: bench_train.stats([r[k] for r in rs]) for k in ("moves", "wall")}
+             for m, rs in runs.items()}  # fmt: skip
     sb3_moves, sb3_wall = train["sb3"]["moves"]["median"], train["sb3"]["wall"]["median"]
+    sb3_solved = f"{train['sb3']['moves']['solved']}/{p['sb3_seeds']}"
     for method, label in (("default", "1 env"), ("default:2", "2 envs")):
         s = train[method]
         solved = f"{s['moves']['solved']}/{p['seeds']}"
         rows.append((
             f"moves to solve, median ({label}; solved {solved})",
             fmt(s["moves"]["median"], ".0f"),
-            f"SB3 DQN {fmt(sb3_moves, '.0f')} ({train['sb3']['moves']['solved']}/{p['seeds']})",
+            f"SB3 DQN {fmt(sb3_moves, '.0f')} ({sb3_solved})",
             fmt(ratio(s["moves"]["median"], sb3_moves)),
             "",
         ))  # fmt: skip
@@ -148,11 +186,17 @@ def run(full: bool, echo=print) -> str:
             "<= 10 s" if method == "default:2" else "",
         ))  # fmt: skip
     one, two = train["default"]["wall"]["median"], train["default:2"]["wall"]["median"]
+    walls = [[r["wall"] for r in runs[m] if r["wall"] is not None]
+             for m in ("default:2", "default")]  # fmt: skip
+    interval = "-"
+    if all(walls):
+        low, high = bench_train.median_ratio_interval(*walls)
+        interval = f"95% bootstrap {low:.2f}-{high:.2f}"
     rows.append((
         "wall s to solve, median, 2 envs vs 1",
         fmt(two),
         f"1 env {fmt(one)}",
-        fmt(ratio(two, one)),
+        f"{fmt(ratio(two, one))} ({interval})",
         "< 1",
     ))  # fmt: skip
 
@@ -187,8 +231,9 @@ def run(full: bool, echo=print) -> str:
         *(f"| {' | '.join(row)} |" for row in rows),
         "",
         f"Training: physical `seed` maze, default preset, seeds 0-{p['seeds'] - 1}, budget "
-        f"{BUDGET:,} moves; SB3 DQN with the tutorial's hyperparameters; solved = the greedy "
-        "episode from S is optimal on the physical env.",
+        f"{BUDGET:,} moves; SB3 DQN with the tutorial's hyperparameters, seeds "
+        f"0-{p['sb3_seeds'] - 1}; solved = the greedy episode from S is optimal on the physical "
+        f"env. Training rate: the median of {p['rounds']} rounds of {p['train_moves']:,} moves.",
     ]
     return "\n".join(lines) + "\n"
 
