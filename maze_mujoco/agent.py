@@ -13,7 +13,9 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
+from torch.optim.adam import adam
 
 LOSSES = ("mse", "huber")
 
@@ -87,7 +89,61 @@ class QNetwork(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.layers(obs)
+        # The layers' maths without their module calls: a module call costs about what a
+        # 64x128x128 matmul does, and a Double DQN gradient step makes 18 of them.
+        *hidden, out = (m for m in self.layers if isinstance(m, nn.Linear))
+        x = obs
+        for layer in hidden:
+            x = torch.relu(F.linear(x, layer.weight, layer.bias))
+        return F.linear(x, out.weight, out.bias)
+
+
+class Adam:
+    """Adam on a fixed list of parameters, through PyTorch's fused kernel.
+
+    The update of ``torch.optim.Adam(params, lr, fused=True)``, bit for bit (tested), called
+    through its functional form ``torch.optim.adam.adam``: without the optimiser object's
+    per-step Python (hooks, parameter groups, lazy state), which for this network is a fifth
+    of a gradient step. Gradients come in as a list, from ``torch.autograd.grad``.
+    """
+
+    def __init__(
+        self, params: list[nn.Parameter], lr: float, betas=(0.9, 0.999), eps: float = 1e-8
+    ):
+        self.params = list(params)
+        self.lr, self.betas, self.eps = lr, betas, eps
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.step_count = [torch.zeros((), dtype=torch.float32) for _ in self.params]
+
+    @torch.no_grad()
+    def step(self, grads: list[torch.Tensor]) -> None:
+        """Move every parameter along its gradient in ``grads`` (same order as the params)."""
+        adam(
+            self.params, grads, self.exp_avg, self.exp_avg_sq, [], self.step_count, fused=True,
+            amsgrad=False, beta1=self.betas[0], beta2=self.betas[1], lr=self.lr,
+            weight_decay=0.0, eps=self.eps, maximize=False,
+        )  # fmt: skip
+
+    def state_dict(self) -> dict[str, list[torch.Tensor]]:
+        """The moment estimates and step counts, as tensors (loadable with ``weights_only``)."""
+        return {
+            "exp_avg": [t.clone() for t in self.exp_avg],
+            "exp_avg_sq": [t.clone() for t in self.exp_avg_sq],
+            "step": [t.clone() for t in self.step_count],
+        }
+
+    def load_state_dict(self, state: dict[str, list[torch.Tensor]]) -> None:
+        """Restore :meth:`state_dict`; raises ``ValueError`` if it does not fit the params."""
+        for name, mine in (("exp_avg", self.exp_avg), ("exp_avg_sq", self.exp_avg_sq),
+                           ("step", self.step_count)):  # fmt: skip
+            theirs = state[name]
+            if len(theirs) != len(mine) or any(
+                a.shape != b.shape for a, b in zip(theirs, mine, strict=True)
+            ):
+                raise ValueError(f"optimizer state {name!r} does not fit the network")
+            for a, b in zip(mine, theirs, strict=True):
+                a.copy_(b)
 
 
 class ReplayBuffer:
@@ -175,9 +231,9 @@ class DQNAgent:
             self.target = QNetwork(obs_dim, n_actions, config.hidden_size)
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
-        # The fused kernel updates all parameters in one call: ~25% off a gradient step here.
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.lr, fused=True)
-        self.loss_fn = nn.MSELoss() if config.loss == "mse" else nn.SmoothL1Loss()
+        self.params = list(self.online.parameters())
+        self.optimizer = Adam(self.params, lr=config.lr)
+        self.loss_fn = F.mse_loss if config.loss == "mse" else F.smooth_l1_loss
         self.buffer = ReplayBuffer(config.buffer_size, obs_dim)
         self.moves = 0
         """The one step counter: incremented once per stored move, it drives the target sync."""
@@ -234,9 +290,7 @@ class DQNAgent:
                 next_q = next_q_all.max(dim=1).values
             target = td_target(reward, next_q, terminated, c.gamma)
         loss = self.loss_fn(q, target)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
+        self.optimizer.step(list(torch.autograd.grad(loss, self.params)))
         self.train_steps += 1
         return float(loss.item())
 

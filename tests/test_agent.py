@@ -9,8 +9,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from maze_mujoco.agent import (
+    Adam,
     AgentConfig,
     DQNAgent,
+    QNetwork,
     ReplayBuffer,
     epsilon_at,
     should_sync_target,
@@ -106,6 +108,44 @@ def test_replay_buffer_state_round_trip():
     assert (other.pos, other.size) == (buf.pos, buf.size)
     with pytest.raises(ValueError, match="capacity"):
         ReplayBuffer(capacity=5).load_state_dict(buf.state_dict())
+
+
+def test_q_network_forward_is_its_layers():
+    net = QNetwork(2, 4, 16)
+    x = torch.randn(5, 2)
+    assert torch.equal(net(x), net.layers(x))
+
+
+def test_adam_is_torchs_fused_adam_bit_for_bit():
+    """Same weights and moments as ``torch.optim.Adam(fused=True)`` after many steps."""
+    torch.manual_seed(0)
+    ours, theirs = QNetwork(2, 4, 16), QNetwork(2, 4, 16)
+    theirs.load_state_dict(ours.state_dict())
+    adam = Adam(list(ours.parameters()), lr=3e-3)
+    reference = torch.optim.Adam(theirs.parameters(), lr=3e-3, fused=True)
+    for _ in range(25):
+        x = torch.randn(8, 2)
+        loss = ours(x).pow(2).mean()
+        adam.step(list(torch.autograd.grad(loss, list(ours.parameters()))))
+        reference.zero_grad()
+        theirs(x).pow(2).mean().backward()
+        reference.step()
+    for i, (p, q) in enumerate(zip(ours.parameters(), theirs.parameters(), strict=True)):
+        assert torch.equal(p, q)
+        assert torch.equal(adam.exp_avg_sq[i], reference.state[q]["exp_avg_sq"])
+
+
+def test_adam_state_round_trip_and_mismatch():
+    net = QNetwork(2, 4, 8)
+    adam = Adam(list(net.parameters()), lr=1e-3)
+    adam.step([torch.ones_like(p) for p in net.parameters()])
+    other = Adam(list(QNetwork(2, 4, 8).parameters()), lr=1e-3)
+    other.load_state_dict(adam.state_dict())
+    for name in ("exp_avg", "exp_avg_sq", "step"):
+        for a, b in zip(adam.state_dict()[name], other.state_dict()[name], strict=True):
+            assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="does not fit"):
+        Adam(list(QNetwork(2, 4, 16).parameters()), lr=1e-3).load_state_dict(adam.state_dict())
 
 
 def test_same_seed_same_network_and_no_global_rng_use():
