@@ -89,8 +89,8 @@ class QNetwork(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        # The layers' maths without their module calls: a module call costs about what a
-        # 64x128x128 matmul does, and a Double DQN gradient step makes 18 of them.
+        # The layers' maths without their module calls: at this size a module call's Python
+        # costs about as much as the layer's matmul, and a Double DQN gradient step makes 18.
         *hidden, out = (m for m in self.layers if isinstance(m, nn.Linear))
         x = obs
         for layer in hidden:
@@ -103,8 +103,9 @@ class Adam:
 
     The update of ``torch.optim.Adam(params, lr, fused=True)``, bit for bit (tested), called
     through its functional form ``torch.optim.adam.adam``: without the optimiser object's
-    per-step Python (hooks, parameter groups, lazy state), which for this network is a fifth
-    of a gradient step. Gradients come in as a list, from ``torch.autograd.grad``.
+    per-step Python (hooks, parameter groups, lazy state, zeroing ``.grad``). With the module
+    calls :class:`QNetwork` skips, that is about a sixth of a gradient step of this network.
+    Gradients come in as a list, from ``torch.autograd.grad``.
     """
 
     def __init__(

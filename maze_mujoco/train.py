@@ -18,10 +18,10 @@ whichever env made it. One env steps in this process, and each move is learned f
 the env gets its next action, as in the tutorial. N envs step in worker processes, each on its
 own clock: a finished move's env gets its next action as soon as the move arrives, so it
 simulates while the learner takes the move's gradient steps (the action comes from a network
-at most the arrived moves behind). Starting moves even earlier, between gradient steps, made
-each move cheaper still but needed about a quarter more moves to solve. With one env a seed
-gives the same weights on every run; with more, the order in which moves arrive follows the
-workers' timing.
+that has not yet learned from the moves that just arrived). Starting moves even earlier,
+between gradient steps, made each move cheaper still but needed about a quarter more moves.
+With one env a seed gives the same weights on every run; with more, the order in which moves
+arrive follows the workers' timing.
 """
 
 from __future__ import annotations
