@@ -133,6 +133,15 @@ def median_ratio_interval(
     return float(low), float(high)
 
 
+def wall_ratio(runs: list[dict[str, Any]], base: list[dict[str, Any]]) -> tuple | None:
+    """Median wall to solve of ``runs`` over ``base`` and its 95% interval, over solved runs:
+    ``(ratio, low, high)``, or None if either solved none."""
+    a, b = ([r["wall"] for r in rs if r["wall"] is not None] for rs in (runs, base))
+    if not a or not b:
+        return None
+    return statistics.median(a) / statistics.median(b), *median_ratio_interval(a, b)
+
+
 def training_rate(env: str, layout: str, envs: int, moves: int, seed: int = 0) -> float:
     """Training moves per second over ``moves`` moves of the default preset on ``envs`` envs.
 
@@ -208,12 +217,10 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:  # preset:N against the same preset on one env
         base = m.partition(":")[0]
         if m != base and base in result["runs"]:
-            walls = [[r["wall"] for r in result["runs"][k] if r["wall"] is not None]
-                     for k in (m, base)]  # fmt: skip
-            if all(walls):
-                low, high = median_ratio_interval(*walls)
-                ratio = statistics.median(walls[0]) / statistics.median(walls[1])
-                print(f"median wall to solve, {m} / {base}: {ratio:.2f} (95% {low:.2f}-{high:.2f})")
+            found = wall_ratio(result["runs"][m], result["runs"][base])
+            if found:
+                print(f"median wall to solve, {m} / {base}: {found[0]:.2f} "
+                      f"(95% {found[1]:.2f}-{found[2]:.2f})")  # fmt: skip
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump({"args": vars(args), **result}, f, indent=2)

@@ -186,12 +186,8 @@ def run(full: bool, echo=print) -> str:
             "<= 10 s" if method == "default:2" else "",
         ))  # fmt: skip
     one, two = train["default"]["wall"]["median"], train["default:2"]["wall"]["median"]
-    walls = [[r["wall"] for r in runs[m] if r["wall"] is not None]
-             for m in ("default:2", "default")]  # fmt: skip
-    interval = "-"
-    if all(walls):
-        low, high = bench_train.median_ratio_interval(*walls)
-        interval = f"95% bootstrap {low:.2f}-{high:.2f}"
+    found = bench_train.wall_ratio(runs["default:2"], runs["default"])
+    interval = "-" if found is None else f"95% bootstrap {found[1]:.2f}-{found[2]:.2f}"
     rows.append((
         "wall s to solve, median, 2 envs vs 1",
         fmt(two),

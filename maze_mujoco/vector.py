@@ -208,7 +208,9 @@ class EnvPool:
     def poll(self) -> list[Move]:
         """Every move the workers have finished, without blocking (none for an in-process env,
         which steps in :meth:`wait`)."""
-        ready = [i for i in sorted(self._busy) if self._env is None and self._pipes[i].poll()]
+        if self._env is not None:
+            return []
+        ready = [i for i in sorted(self._busy) if self._pipes[i].poll()]
         return [self._move(i, self._pipes[i].recv()) for i in ready]
 
     def _move(self, i: int, result: tuple) -> Move:
