@@ -4,10 +4,17 @@ The tutorial's agent with its bugs fixed: one step counter, incremented once per
 the target sync (the tutorial never incremented it and so synced on every gradient step); only
 treasure and traps are terminal, a time-out is bootstrapped; the replay buffer is preallocated
 arrays sampled with one vectorised index draw instead of ``random.sample`` over a deque.
+
+A gradient step of this tiny network is mostly framework overhead, paid for every move the
+robot makes, so :meth:`DQNAgent.learn` draws a move's batches at once, values their next
+states with the target network in one pass, and backpropagates by hand
+(:meth:`QNetwork.gradients`) into a fused Adam: the same weights as autograd and
+``torch.optim.Adam`` (tested), at about three quarters of the time.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,6 +69,21 @@ def td_target(
     return reward + gamma * (1.0 - terminated) * next_q
 
 
+def td_loss(error: torch.Tensor, kind: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The TD loss of the errors ``Q(s, a) - target`` of a batch and its gradient per error.
+
+    ``mse``: ``mean(e**2)``, gradient ``2 e / n``. ``huber`` (smooth L1 with beta 1, as
+    ``F.smooth_l1_loss``): ``e**2 / 2`` inside ``|e| < 1``, ``|e| - 1/2`` outside, averaged;
+    gradient ``clamp(e, -1, 1) / n``.
+    """
+    n = error.numel()
+    if kind == "mse":
+        return error.square().mean(), error * (2.0 / n)
+    if kind == "huber":
+        return F.smooth_l1_loss(error, torch.zeros_like(error)), error.clamp(-1.0, 1.0) / n
+    raise ValueError(f"loss must be one of {LOSSES}, got {kind!r}")
+
+
 def epsilon_at(train_steps: int, start: float, end: float, decay: float) -> float:
     """Exploration rate after ``train_steps`` gradient steps: ``start * decay**n``, floored."""
     return max(end, start * decay**train_steps)
@@ -88,14 +110,45 @@ class QNetwork(nn.Module):
             nn.Linear(hidden_size, n_actions),
         )
 
+    @property
+    def linears(self) -> list[nn.Linear]:
+        """The Linear layers, input to output."""
+        return [m for m in self.layers if isinstance(m, nn.Linear)]
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         # The layers' maths without their module calls: at this size a module call's Python
-        # costs about as much as the layer's matmul, and a Double DQN gradient step makes 18.
-        *hidden, out = (m for m in self.layers if isinstance(m, nn.Linear))
+        # costs about as much as the layer's matmul.
+        *hidden, out = self.linears
         x = obs
         for layer in hidden:
             x = torch.relu(F.linear(x, layer.weight, layer.bias))
         return F.linear(x, out.weight, out.bias)
+
+    def activations(self, obs: torch.Tensor) -> list[torch.Tensor]:
+        """The input of every Linear layer and the output, for a batch ``(n, obs_dim)``."""
+        *hidden, out = self.linears
+        xs = [obs]
+        for layer in hidden:
+            xs.append(torch.addmm(layer.bias, xs[-1], layer.weight.t()).relu_())
+        xs.append(torch.addmm(out.bias, xs[-1], out.weight.t()))
+        return xs
+
+    def gradients(self, xs: list[torch.Tensor], grad_out: torch.Tensor) -> list[torch.Tensor]:
+        """Backpropagation by hand: the gradient of ``sum(grad_out * output)`` for every
+        parameter, in ``parameters()`` order, from the :meth:`activations` ``xs``.
+
+        What autograd computes (tested), in a third of the tensor operations and without the
+        graph: for ``y = x @ W.T + b``, ``dW = g.T @ x``, ``db = g.sum(0)``, ``dx = g @ W``,
+        and a ReLU passes the gradient only where its output is positive.
+        """
+        grads: list[torch.Tensor] = []
+        g = grad_out
+        layers = self.linears
+        for i in reversed(range(len(layers))):
+            grads[:0] = [g.t() @ xs[i], g.sum(0)]
+            if i > 0:  # xs[i] is the ReLU output that fed layer i
+                g = (g @ layers[i].weight).masked_fill_(xs[i] <= 0, 0.0)
+        return grads
 
 
 class Adam:
@@ -180,9 +233,14 @@ class ReplayBuffer:
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
-        """A uniform batch ``(obs, action, reward, next_obs, terminated)`` as tensors."""
-        idx = rng.integers(0, self.size, size=batch_size)
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, batches: int | None = None
+    ) -> tuple[torch.Tensor, ...]:
+        """A uniform batch ``(obs, action, reward, next_obs, terminated)`` as tensors; with
+        ``batches``, that many batches stacked on a first axis (the same draws as that many
+        calls without)."""
+        shape = (batch_size,) if batches is None else (batches, batch_size)
+        idx = rng.integers(0, self.size, size=shape)
         return (
             torch.from_numpy(self.obs[idx]),
             torch.from_numpy(self.action[idx]),
@@ -234,7 +292,6 @@ class DQNAgent:
         self.target.requires_grad_(False)
         self.params = list(self.online.parameters())
         self.optimizer = Adam(self.params, lr=config.lr)
-        self.loss_fn = F.mse_loss if config.loss == "mse" else F.smooth_l1_loss
         self.buffer = ReplayBuffer(config.buffer_size, obs_dim)
         self.moves = 0
         """The one step counter: incremented once per stored move, it drives the target sync."""
@@ -264,36 +321,61 @@ class DQNAgent:
         return int(np.argmax(self.q_values(obs)))
 
     def observe(
-        self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray, terminated: bool
+        self,
+        obs: np.ndarray,
+        action: int,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        between_steps: Callable[[], None] | None = None,
     ) -> float | None:
-        """Store a move, learn from replay, sync the target; the mean loss or None if no step."""
+        """Store a move, learn from replay, sync the target; the mean loss or None if no step.
+
+        ``between_steps`` is called after each gradient step but the last (see :meth:`learn`).
+        """
         self.buffer.add(obs, action, reward, next_obs, terminated)
         self.moves += 1
-        loss = None
-        if self.learning:
-            losses = [self.train_step() for _ in range(self.config.gradient_steps)]
-            loss = float(np.mean(losses)) if losses else None
+        loss = self.learn(self.config.gradient_steps, between_steps) if self.learning else None
         if should_sync_target(self.moves, self.config.target_sync_every):
             self.target.load_state_dict(self.online.state_dict())
         return loss
 
-    def train_step(self) -> float:
-        """One gradient step on a replay batch; returns the loss."""
+    @torch.no_grad()
+    def learn(
+        self, steps: int = 1, between_steps: Callable[[], None] | None = None
+    ) -> float | None:
+        """``steps`` gradient steps on replay batches; their mean loss (None for no step).
+
+        The batches are drawn at once and the target network values all their next states in
+        one pass: it does not change between a move's gradient steps. ``between_steps`` runs
+        after each step but the last; the trainer starts envs' moves there, and may act.
+        """
+        if steps < 1:
+            return None
         c = self.config
-        obs, action, reward, next_obs, terminated = self.buffer.sample(c.batch_size, self.rng)
-        q = self.online(obs).gather(1, action.unsqueeze(1)).squeeze(1)
-        with torch.no_grad():
-            next_q_all = self.target(next_obs)
-            if c.double_dqn:
-                best = self.online(next_obs).argmax(dim=1, keepdim=True)
-                next_q = next_q_all.gather(1, best).squeeze(1)
+        batches = self.buffer.sample(c.batch_size, self.rng, steps)
+        obs, action, reward, next_obs, terminated = batches
+        next_q_target = self.target(next_obs)
+        if not c.double_dqn:
+            targets = td_target(reward, next_q_target.max(dim=2).values, terminated, c.gamma)
+        losses = []
+        for i in range(steps):
+            if c.double_dqn:  # the online network, as it is at this step, picks a'
+                xs = self.online.activations(torch.cat((obs[i], next_obs[i])))
+                xs, best = [x[: c.batch_size] for x in xs], xs[-1][c.batch_size :].argmax(dim=1)
+                next_q = next_q_target[i].gather(1, best.unsqueeze(1)).squeeze(1)
+                target = td_target(reward[i], next_q, terminated[i], c.gamma)
             else:
-                next_q = next_q_all.max(dim=1).values
-            target = td_target(reward, next_q, terminated, c.gamma)
-        loss = self.loss_fn(q, target)
-        self.optimizer.step(list(torch.autograd.grad(loss, self.params)))
-        self.train_steps += 1
-        return float(loss.item())
+                xs, target = self.online.activations(obs[i]), targets[i]
+            a = action[i].unsqueeze(1)
+            loss, grad = td_loss(xs[-1].gather(1, a).squeeze(1) - target, c.loss)
+            grad_q = torch.zeros_like(xs[-1]).scatter_(1, a, grad.unsqueeze(1))
+            self.optimizer.step(self.online.gradients(xs, grad_q))
+            self.train_steps += 1
+            losses.append(loss)
+            if between_steps is not None and i + 1 < steps:
+                between_steps()
+        return float(torch.stack(losses).mean())
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly: networks, optimiser, replay, counters, RNG."""

@@ -16,12 +16,13 @@ Moves come from ``--envs`` envs (:mod:`maze_mujoco.vector`), stored one by one w
 ``DQNAgent.observe``: each move brings its gradient steps and counts towards the target sync,
 whichever env made it. One env steps in this process, and each move is learned from before
 the env gets its next action, as in the tutorial. N envs step in worker processes, each on its
-own clock: a finished move's env gets its next action as soon as the move arrives, so it
-simulates while the learner takes the move's gradient steps (the action comes from a network
-that has not yet learned from the moves that just arrived). Starting moves even earlier,
-between gradient steps, made each move cheaper still but needed about a quarter more moves.
-With one env a seed gives the same weights on every run; with more, the order in which moves
-arrive follows the workers' timing.
+own clock, handed over by a :class:`~maze_mujoco.vector.Collector`: a finished move's env gets
+its next action as soon as the learner sees the move (it looks between gradient steps), so it
+simulates while the learner learns, unless it already has a move waiting to be learned; then
+it pauses until that one is learned. The action comes from a network that has not yet learned
+from the moves waiting. An env's next action is sent before the solved check, which costs
+time but changes nothing the action depends on. With one env a seed gives the same weights on
+every run; with more, the order in which moves arrive follows the workers' timing.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ from maze_mujoco.checkpoint import (
 )
 from maze_mujoco.cli import ArgumentParser, add_config_arguments
 from maze_mujoco.layout import Cell, Layout, load_layout, text_map
-from maze_mujoco.vector import EnvPool, Move, make_env_pool
+from maze_mujoco.vector import Collector, EnvPool, Move, make_env_pool
 
 ENV_IDS = {
     "physical": "maze_mujoco/TreasureMazeGrid-v0",
@@ -460,6 +461,9 @@ def train_run(run: Run) -> dict[str, Any]:
     """Train until solved (or the move budget), checkpointing; returns the metrics."""
     cfg, agent, state, layout = run.config, run.agent, run.state, run.layout
     torch.set_num_threads(cfg.torch_threads)
+    # Adam's moments of weights that stopped getting gradients decay into subnormal floats,
+    # which CPUs compute many times slower; flushing them to zero saves about a tenth of a step.
+    torch.set_flush_denormal(True)
     log = contextlib.ExitStack()
     writer = None
     if run.run_dir is not None:
@@ -480,6 +484,8 @@ def train_run(run: Run) -> dict[str, Any]:
 
     pool = run.env
     n = pool.num_envs
+    collector = Collector(pool, agent.act)
+    between_steps = collector.poll if pool.in_workers else None
     ep_return, ep_len = [0.0] * n, [0] * n
 
     def end_episode(t: Move) -> None:
@@ -502,9 +508,13 @@ def train_run(run: Run) -> dict[str, Any]:
         return done or agent.moves >= cfg.max_moves
 
     def learn(t: Move) -> None:
-        """Store one move, learn from it, log its episode if it ended it."""
+        """Store one move and learn from it, send its env on, check solved, log the episode."""
         nonlocal done, loss
-        step_loss = agent.observe(t.obs, t.action, t.reward, t.next_obs, t.terminated)
+        step_loss = agent.observe(
+            t.obs, t.action, t.reward, t.next_obs, t.terminated, between_steps
+        )
+        if agent.moves < cfg.max_moves:  # the next action first: the checks below take time
+            collector.learned(t)
         state.faults += t.fault is not None
         ep_return[t.env] += t.reward
         ep_len[t.env] += 1
@@ -525,21 +535,11 @@ def train_run(run: Run) -> dict[str, Any]:
 
     try:
         # Random start cells come from the envs' own RandomStart wrappers, seeded here. In
-        # process, a move is learned from before its env acts again; workers get their next
-        # action on arrival and simulate during the learning (see the module docstring).
-        for i, obs in enumerate(pool.reset(seed=int(run.start_rng.integers(2**31)))):
-            pool.send(i, obs, agent.act(obs))
+        # process, a move is learned from before its env acts again; workers run at most one
+        # move ahead of the learner (see the module docstring).
+        collector.start(pool.reset(seed=int(run.start_rng.integers(2**31))))
         while not stop():
-            moves = pool.wait()
-            if pool.in_workers:  # each env that finished simulates its next move meanwhile
-                for move in moves:
-                    pool.send(move.env, move.following, agent.act(move.following))
-            for move in moves:
-                if stop():
-                    break
-                learn(move)
-                if not pool.in_workers and not stop():  # in process: act after learning
-                    pool.send(move.env, move.following, agent.act(move.following))
+            learn(collector.next())
         state.stopped = "solved" if state.solved and not cfg.keep_going else "budget"
     except KeyboardInterrupt:
         state.stopped = "interrupted"

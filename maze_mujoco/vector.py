@@ -1,11 +1,12 @@
 """N grid envs for training, each on its own clock: random starts, worker processes, clean moves.
 
-The trainer collects from an :class:`EnvPool`. One env runs in the trainer's process; two or
-more run in worker processes, one env each, **not in lockstep**: the trainer takes whichever
-moves have finished, at once sends those envs their next actions, then learns from the moves
-while the envs simulate. No env waits for a slower one (a lockstep vector step waits for the
-slowest of its moves, and physical moves vary from 0.1 s to 1.5 s of sim time: that caps two
-lockstep envs at about 1.5 times one), nor for the learner's gradient steps.
+The trainer collects from an :class:`EnvPool` through a :class:`Collector`. One env runs in
+the trainer's process; two or more run in worker processes, one env each, **not in lockstep**:
+an env whose move has finished gets its next action as soon as the trainer sees the move (it
+looks between gradient steps) and simulates while the learner learns. No env waits for a
+slower one (a lockstep vector step waits for the slowest of its moves, and physical moves vary
+from 0.1 s to 1.5 s of sim time: that caps two lockstep envs at about 1.5 times one), and an
+env waits for the learner only when it is ``ahead`` moves in front of it.
 The price: with two or more envs the order in which moves arrive follows the workers' timing,
 so a seed gives the same weights on every run only with ``--envs 1``.
 
@@ -32,6 +33,8 @@ import multiprocessing as mp
 import multiprocessing.connection
 import signal
 import sys
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -221,7 +224,9 @@ class EnvPool:
                     following, fault)  # fmt: skip
 
     def drain(self) -> None:
-        """Wait for every move in flight and drop it."""
+        """Wait for every move in flight and drop it (in process, none has started)."""
+        if self._env is not None:
+            self._busy.clear()
         while self._busy:
             self.wait()
 
@@ -246,6 +251,61 @@ class EnvPool:
         self._pipes, self._procs = [], []
 
 
+class Collector:
+    """Hands the pool's moves to the learner, one at a time, and keeps every env stepping.
+
+    An env may run ahead of the learner by ``ahead`` moves: when its move arrives it gets its
+    next action at once if it has at most ``ahead`` moves waiting to be learned, else it pauses
+    until the learner catches up. :meth:`poll`, called between gradient steps, starts envs
+    whose moves finished meanwhile, so a worker waits for the learner only when it is ahead.
+    In process the default ``ahead`` is 0: each move is learned from before the env acts again.
+    """
+
+    def __init__(self, pool: EnvPool, act: Callable[[np.ndarray], int], ahead: int | None = None):
+        self.pool, self.act = pool, act
+        self.ahead = (1 if pool.in_workers else 0) if ahead is None else ahead
+        self.waiting: deque[Move] = deque()
+        """Moves that arrived and are not yet learned, oldest first."""
+        self.unlearned = [0] * pool.num_envs
+        self._paused: dict[int, np.ndarray] = {}
+
+    @property
+    def paused(self) -> set[int]:
+        """The envs waiting for the learner to catch up."""
+        return set(self._paused)
+
+    def start(self, first_obs: list[np.ndarray]) -> None:
+        """Send every env its first action, from its first observation."""
+        for i, obs in enumerate(first_obs):
+            self.pool.send(i, obs, self.act(obs))
+
+    def next(self) -> Move:
+        """The oldest move not yet learned, waiting for one if none has arrived."""
+        while not self.waiting:
+            self._arrived(self.pool.wait())
+        return self.waiting.popleft()
+
+    def poll(self) -> None:
+        """Take the moves that finished meanwhile (does not block)."""
+        self._arrived(self.pool.poll())
+
+    def learned(self, move: Move) -> None:
+        """Mark ``move`` as learned from; its env goes on if it had paused."""
+        self.unlearned[move.env] -= 1
+        if move.env in self._paused and self.unlearned[move.env] <= self.ahead:
+            obs = self._paused.pop(move.env)
+            self.pool.send(move.env, obs, self.act(obs))
+
+    def _arrived(self, moves: list[Move]) -> None:
+        for move in moves:
+            self.waiting.append(move)
+            self.unlearned[move.env] += 1
+            if self.unlearned[move.env] <= self.ahead:
+                self.pool.send(move.env, move.following, self.act(move.following))
+            else:
+                self._paused[move.env] = move.following
+
+
 def make_env_pool(
     env_id: str,
     layout: Layout,
@@ -258,4 +318,12 @@ def make_env_pool(
     return EnvPool(EnvFactory(env_id, layout, max_episode_steps, random_start), n, context)
 
 
-__all__ = ["EnvFactory", "EnvPool", "Move", "RandomStart", "make_env_pool", "step_and_continue"]
+__all__ = [
+    "Collector",
+    "EnvFactory",
+    "EnvPool",
+    "Move",
+    "RandomStart",
+    "make_env_pool",
+    "step_and_continue",
+]

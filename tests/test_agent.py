@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -16,6 +17,7 @@ from maze_mujoco.agent import (
     ReplayBuffer,
     epsilon_at,
     should_sync_target,
+    td_loss,
     td_target,
 )
 
@@ -114,6 +116,97 @@ def test_q_network_forward_is_its_layers():
     net = QNetwork(2, 4, 16)
     x = torch.randn(5, 2)
     assert torch.equal(net(x), net.layers(x))
+
+
+def test_hand_backprop_is_autograds():
+    """``QNetwork.gradients`` gives what autograd gives, for every parameter."""
+    torch.manual_seed(1)
+    net = QNetwork(2, 4, 32)
+    x, grad_out = torch.randn(16, 2), torch.randn(16, 4)
+    with torch.no_grad():
+        xs = net.activations(x)
+        ours = net.gradients(xs, grad_out)
+    assert torch.equal(xs[-1], net(x))
+    theirs = torch.autograd.grad((net(x) * grad_out).sum(), list(net.parameters()))
+    assert len(ours) == len(theirs)
+    for a, b in zip(ours, theirs, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize(("kind", "reference"), [("mse", F.mse_loss), ("huber", F.smooth_l1_loss)])
+def test_td_loss_and_its_gradient(kind, reference):
+    error = torch.tensor([-3.0, -1.0, -0.4, 0.0, 0.2, 1.0, 2.5], requires_grad=True)
+    theirs = reference(error, torch.zeros_like(error))
+    (grad,) = torch.autograd.grad(theirs, error)
+    loss, ours = td_loss(error.detach(), kind)
+    torch.testing.assert_close(loss, theirs.detach())
+    torch.testing.assert_close(ours, grad)
+    with pytest.raises(ValueError, match="loss must be one of"):
+        td_loss(error.detach(), "l1")
+
+
+def test_replay_batches_at_once_are_the_same_draws():
+    buf = ReplayBuffer(capacity=50)
+    for i in range(40):
+        buf.add(np.full(2, i), i % 4, float(i), np.full(2, i + 1), i % 3 == 0)
+    rng = np.random.default_rng(3)
+    one_by_one = [buf.sample(8, rng) for _ in range(3)]
+    stacked = buf.sample(8, np.random.default_rng(3), batches=3)
+    for field, batch in zip(ReplayBuffer.FIELDS, stacked, strict=True):
+        assert batch.shape[:2] == (3, 8), field
+        assert torch.equal(batch, torch.stack([b[ReplayBuffer.FIELDS.index(field)]
+                                               for b in one_by_one]))  # fmt: skip
+
+
+def reference_step(online, target, optimizer, batch, cfg: AgentConfig) -> None:
+    """The textbook DQN step: autograd through the modules and ``torch.optim.Adam``."""
+    obs, action, reward, next_obs, terminated = batch
+    q = online(obs).gather(1, action.unsqueeze(1)).squeeze(1)
+    with torch.no_grad():
+        next_all = target(next_obs)
+        if cfg.double_dqn:
+            next_q = next_all.gather(1, online(next_obs).argmax(1, keepdim=True)).squeeze(1)
+        else:
+            next_q = next_all.max(1).values
+        y = td_target(reward, next_q, terminated, cfg.gamma)
+    loss = (F.mse_loss if cfg.loss == "mse" else F.smooth_l1_loss)(q, y)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+@pytest.mark.parametrize("double", [False, True])
+@pytest.mark.parametrize("loss", ["mse", "huber"])
+def test_learn_is_the_textbook_dqn_step(double, loss):
+    """``DQNAgent.learn`` (batches at once, hand backprop, fused Adam) against autograd and
+    ``torch.optim.Adam`` on the same replay batches: the same weights, move after move."""
+    cfg = AgentConfig(lr=3e-3, batch_size=16, double_dqn=double, loss=loss, hidden_size=32)
+    agent = DQNAgent(cfg, seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        agent.buffer.add(rng.random(2), int(rng.integers(4)), float(rng.normal(0, 5)),
+                         rng.random(2), bool(rng.random() < 0.3))  # fmt: skip
+    online, target = QNetwork(2, 4, 32), QNetwork(2, 4, 32)
+    online.load_state_dict(agent.online.state_dict())
+    target.load_state_dict(agent.target.state_dict())
+    optimizer = torch.optim.Adam(online.parameters(), lr=cfg.lr, fused=True)
+    sampler = np.random.default_rng(0)
+    for move in range(6):
+        sampler.bit_generator.state = agent.rng.bit_generator.state
+        batches = agent.buffer.sample(cfg.batch_size, sampler, batches=3)
+        agent.learn(3)
+        for i in range(3):
+            reference_step(online, target, optimizer, [b[i] for b in batches], cfg)
+        for ours, theirs in zip(agent.online.parameters(), online.parameters(), strict=True):
+            torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-6, msg=f"move {move}")
+    assert agent.train_steps == 18
+
+
+def test_between_steps_runs_between_gradient_steps():
+    agent = DQNAgent(AgentConfig(learning_starts=1, gradient_steps=4, batch_size=4), seed=0)
+    calls: list[int] = []
+    agent.observe(np.zeros(2), 1, -0.1, np.ones(2), False, lambda: calls.append(agent.train_steps))
+    assert calls == [1, 2, 3] and agent.train_steps == 4
 
 
 def test_adam_is_torchs_fused_adam_bit_for_bit():

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
+from maze_mujoco import train as train_module
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
 from maze_mujoco.train import ENV_IDS, preset_config, start_run, train, train_run
-from maze_mujoco.vector import EnvFactory, EnvPool, RandomStart, step_and_continue
+from maze_mujoco.vector import Collector, EnvFactory, EnvPool, Move, RandomStart, step_and_continue
 
 
 def ideal(**kw):
@@ -146,21 +147,93 @@ def test_two_envs_train_to_solved_and_store_no_cross_episode_move():
         assert bool(terminated) == layout.is_terminal(nxt)
 
 
-@pytest.mark.parametrize(("envs", "simulating"), [(1, 0), (2, 2)])
-def test_workers_simulate_while_the_learner_learns(envs, simulating, monkeypatch):
+class FakePool:
+    """Two envs in 'workers' whose moves finish when the test says so."""
+
+    num_envs, in_workers = 2, True
+
+    def __init__(self):
+        self.sent: list[tuple[int, float, int]] = []
+        self.finished: list[Move] = []
+
+    def send(self, i, obs, action):
+        self.sent.append((i, float(obs[0]), action))
+
+    def finish(self, i: int, following: float) -> None:
+        obs = np.zeros(2, np.float32)
+        self.finished.append(
+            Move(i, obs, 0, -0.1, obs, False, False, (0, 0), np.full(2, following))
+        )
+
+    def poll(self):
+        done, self.finished = self.finished, []
+        return done
+
+    wait = poll
+
+
+def test_collector_lets_each_env_run_ahead_by_at_most_ahead_moves():
+    pool = FakePool()
+    collector = Collector(pool, act=lambda obs: 7, ahead=1)
+    collector.start([np.zeros(2), np.zeros(2)])
+    assert pool.sent == [(0, 0.0, 7), (1, 0.0, 7)]
+    pool.finish(0, 1.0)
+    first = collector.next()
+    assert pool.sent[-1] == (0, 1.0, 7)  # env 0 goes on at once: one move waiting is allowed
+    pool.finish(0, 2.0)
+    pool.finish(1, 3.0)
+    collector.poll()  # between gradient steps: env 1 goes on, env 0 would be two ahead: it waits
+    assert pool.sent[-1] == (1, 3.0, 7) and collector.paused == {0}
+    collector.learned(first)
+    assert pool.sent[-1] == (0, 2.0, 7) and collector.paused == set()
+    assert [m.following[0] for m in collector.waiting] == [2.0, 3.0]
+
+
+def test_collector_in_process_order_is_learn_then_act():
+    pool = FakePool()
+    pool.in_workers = False
+    collector = Collector(pool, act=lambda obs: 5)
+    assert collector.ahead == 0
+    collector.start([np.zeros(2), np.zeros(2)])
+    pool.finish(1, 4.0)
+    move = collector.next()
+    assert len(pool.sent) == 2 and collector.paused == {1}  # no action before it is learned
+    collector.learned(move)
+    assert pool.sent[-1] == (1, 4.0, 5)
+
+
+@pytest.mark.parametrize("envs", [1, 2])
+def test_envs_wait_for_the_learner_only_when_ahead(envs, monkeypatch):
     """In process a move is learned from before its env acts again (the tutorial's order); with
-    workers every env has its next move in flight while the learner learns."""
+    workers, at every learning step each env simulates or is paused one move ahead, and the
+    learner takes arriving moves between its gradient steps."""
+    collectors: list[Collector] = []
+
+    class Watched(Collector):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            collectors.append(self)
+
+    monkeypatch.setattr(train_module, "Collector", Watched)
     run = start_run(ideal(envs=envs, seed=2, max_moves=200, keep_going=True))
-    in_flight: list[int] = []
+    seen: list[tuple[int, int, bool]] = []
     observe = run.agent.observe
 
     def watched(*args, **kwargs):
-        in_flight.append(run.env.in_flight)
+        (c,) = collectors
+        seen.append((run.env.in_flight, len(c.paused), args[-1] is not None))
         return observe(*args, **kwargs)
 
     monkeypatch.setattr(run.agent, "observe", watched)
     train_run(run)
-    assert len(in_flight) == 200 and set(in_flight) == {simulating}
+    assert len(seen) == 200
+    assert all(flying + paused == envs for flying, paused, _ in seen)
+    if envs == 1:
+        assert {flying for flying, _, _ in seen} == {0}
+        assert not any(polls for *_, polls in seen)
+    else:
+        assert all(polls for *_, polls in seen)
+        assert max(flying for flying, _, _ in seen) == 2
 
 
 def test_pool_poll_does_not_block():
