@@ -1,7 +1,7 @@
 """The benchmark suite: every figure against a baseline measured in the same run, one table.
 
     python benchmarks/run.py           # quick: a few minutes on 2 cores
-    python benchmarks/run.py --full    # longer runs and 10 training seeds
+    python benchmarks/run.py --full    # longer runs and 40 training seeds
     python benchmarks/run.py --out FILE
 
 Runs, in this order, each module's ``measure``/``compare``: the physics share of a move
@@ -51,12 +51,12 @@ FULL = {
     "vector_moves": 2_000,
     "rounds": 5,
     "train_moves": 1_500,
-    "seeds": 30,
+    "seeds": 40,
     "sb3_seeds": 10,
     "repeats": 5,
 }
 """Sizes. ``seeds`` trains the default preset on 1 and on 2 envs: moves to solve spread over a
-factor of ten between seeds, so telling the two apart takes about 30; SB3 gets ``sb3_seeds``."""
+factor of ten between seeds, so telling the two apart takes 40 or more; SB3 gets ``sb3_seeds``."""
 BUDGET = 10_000
 """Moves per training run before it counts as not solved."""
 
@@ -87,6 +87,24 @@ def load() -> str:
     return f"{os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else "n/a"
 
 
+def cpu_times() -> list[int] | None:
+    """The machine's CPU time counters (``/proc/stat``), for :func:`steal`; None off Linux."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except OSError:
+        return None
+
+
+def steal(before: list[int] | None, after: list[int] | None) -> str:
+    """The share of CPU time the hypervisor gave to other guests between two ``cpu_times``:
+    on a shared VM, the noise in every wall-clock figure."""
+    if before is None or after is None or len(before) < 8:
+        return "n/a"
+    delta = [b - a for a, b in zip(before, after, strict=True)]
+    return f"{100 * delta[7] / max(1, sum(delta[:8])):.1f}%"
+
+
 def fmt(x: float | None, spec: str = ".2f") -> str:
     return "-" if x is None else format(x, spec)
 
@@ -100,6 +118,7 @@ def run(full: bool, echo=print) -> str:
     p = FULL if full else QUICK
     rows: list[tuple[str, str, str, str, str]] = []
     loads = [load()]
+    counters = cpu_times()
     started = time.perf_counter()
 
     echo("physics: random moves against a bare mj_step replay ...")
@@ -220,7 +239,8 @@ def run(full: bool, echo=print) -> str:
         f"`python benchmarks/run.py{' --full' if full else ''}`, "
         f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {time.perf_counter() - started:.0f} s.",
         "",
-        f"Machine: {machine()}. Load average {loads[0]} at the start, {loads[1]} at the end.",
+        f"Machine: {machine()}. Load average {loads[0]} at the start, {loads[1]} at the end; "
+        f"CPU steal (time the hypervisor gave other guests) {steal(counters, cpu_times())}.",
         "",
         "| measure | result | baseline (same run) | ratio | target |",
         "| --- | --- | --- | --- | --- |",
@@ -236,7 +256,7 @@ def run(full: bool, echo=print) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--full", action="store_true", help="the long version (10 seeds)")
+    parser.add_argument("--full", action="store_true", help="the long version (40 training seeds)")
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS.name}")
     args = parser.parse_args(argv)
     table = run(args.full, echo=lambda *a: print(*a, file=sys.stderr, flush=True))
