@@ -1,7 +1,7 @@
 """The benchmark suite: every figure against a baseline measured in the same run, one table.
 
     python benchmarks/run.py           # quick: a few minutes on 2 cores
-    python benchmarks/run.py --full    # longer runs and 40 training seeds
+    python benchmarks/run.py --full    # longer runs and 80 training seeds
     python benchmarks/run.py --out FILE
 
 Runs, in this order, each module's ``measure``/``compare``: the physics share of a move
@@ -51,12 +51,13 @@ FULL = {
     "vector_moves": 2_000,
     "rounds": 5,
     "train_moves": 1_500,
-    "seeds": 40,
+    "seeds": 80,
     "sb3_seeds": 10,
     "repeats": 5,
 }
 """Sizes. ``seeds`` trains the default preset on 1 and on 2 envs: moves to solve spread over a
-factor of ten between seeds, so telling the two apart takes 40 or more; SB3 gets ``sb3_seeds``."""
+factor of ten between seeds: with 40, the interval of the 2-vs-1 ratio moved by 0.2 from one
+set of seeds to the next, so the full suite takes 80; SB3 gets ``sb3_seeds``."""
 BUDGET = 10_000
 """Moves per training run before it counts as not solved."""
 
@@ -256,7 +257,7 @@ def run(full: bool, echo=print) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--full", action="store_true", help="the long version (40 training seeds)")
+    parser.add_argument("--full", action="store_true", help="the long version (80 training seeds)")
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS.name}")
     args = parser.parse_args(argv)
     table = run(args.full, echo=lambda *a: print(*a, file=sys.stderr, flush=True))

@@ -20,7 +20,8 @@ so a seed gives the same weights on every run only with ``--envs 1``.
   "__main__"`` guard). Forked workers inherit the parent's GL state and hang if they render
   after the parent made an EGL context; training workers never render, and the trainer probes
   GL in a child process (``video.check_gl``) and builds its envs before anything renders.
-  Workers ignore Ctrl-C: the trainer catches it, saves, and closes them.
+  Workers ignore Ctrl-C: the trainer catches it, saves, and closes them. They run at a lower
+  priority than the trainer (:data:`WORKER_NICE`).
 
 The grid envs also work in Gymnasium's own ``SyncVectorEnv`` and ``AsyncVectorEnv`` (they
 pickle, and render lazily in the worker; use ``context="forkserver"`` for envs that render).
@@ -28,9 +29,11 @@ pickle, and render lazily in the worker; use ``context="forkserver"`` for envs t
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import multiprocessing as mp
 import multiprocessing.connection
+import os
 import signal
 import sys
 from collections import deque
@@ -48,6 +51,11 @@ WORKER_CONTEXT = "fork" if sys.platform.startswith("linux") else None
 
 CLOSE_TIMEOUT = 5.0
 """Seconds a worker gets to finish its move and exit before it is terminated."""
+
+WORKER_NICE = 10
+"""How much lower the workers' scheduling priority is than the trainer's. Every env waits for
+the learner sooner or later, so when the processes outnumber the cores the learner goes first;
+with a core each, nothing changes."""
 
 
 class RandomStart(gym.Wrapper):
@@ -126,6 +134,8 @@ def step_and_continue(env: gym.Env, action: int) -> tuple:
 
 def _worker(pipe: mp.connection.Connection, factory: EnvFactory) -> None:
     """A worker's loop: ``("reset", seed)`` -> first obs, ``("step", action)`` -> a move."""
+    with contextlib.suppress(OSError):  # where priorities cannot change, run at the trainer's
+        os.nice(WORKER_NICE)
     env = factory()
     try:
         while True:
@@ -252,13 +262,14 @@ class EnvPool:
 
 
 class Collector:
-    """Hands the pool's moves to the learner, one at a time, and keeps every env stepping.
+    """Hands the pool's moves to the learner, one at a time, and keeps the envs stepping.
 
     An env may run ahead of the learner by ``ahead`` moves: when its move arrives it gets its
     next action at once if it has at most ``ahead`` moves waiting to be learned, else it pauses
-    until the learner catches up. :meth:`poll`, called between gradient steps, starts envs
-    whose moves finished meanwhile, so a worker waits for the learner only when it is ahead.
-    In process the default ``ahead`` is 0: each move is learned from before the env acts again.
+    until the learner catches up. By default ``ahead`` is 1 with workers (an env simulates its
+    next move while the learner learns its last) and 0 in process (each move is learned from
+    before the env acts again, the tutorial's order). :meth:`poll`, called between gradient
+    steps, takes the moves that finished meanwhile, so a worker waits only when it is ahead.
     """
 
     def __init__(self, pool: EnvPool, act: Callable[[np.ndarray], int], ahead: int | None = None):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import pickle
 import time
 
@@ -14,7 +15,15 @@ from maze_mujoco import train as train_module
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
 from maze_mujoco.train import ENV_IDS, preset_config, start_run, train, train_run
-from maze_mujoco.vector import Collector, EnvFactory, EnvPool, Move, RandomStart, step_and_continue
+from maze_mujoco.vector import (
+    WORKER_NICE,
+    Collector,
+    EnvFactory,
+    EnvPool,
+    Move,
+    RandomStart,
+    step_and_continue,
+)
 
 
 def ideal(**kw):
@@ -234,6 +243,18 @@ def test_envs_wait_for_the_learner_only_when_ahead(envs, monkeypatch):
     else:
         assert all(polls for *_, polls in seen)
         assert max(flying for flying, _, _ in seen) == 2
+
+
+def test_workers_yield_to_the_learner():
+    pool = EnvPool(EnvFactory(ENV_IDS["ideal"], load_layout("seed"), 6), 2)
+    try:
+        pool.reset(seed=0)  # the workers are up
+        mine = os.getpriority(os.PRIO_PROCESS, 0)
+        assert [os.getpriority(os.PRIO_PROCESS, p.pid) for p in pool._procs] == [
+            min(19, mine + WORKER_NICE)
+        ] * 2
+    finally:
+        pool.close()
 
 
 def test_pool_poll_does_not_block():
