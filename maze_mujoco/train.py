@@ -63,7 +63,7 @@ from maze_mujoco.checkpoint import (
 )
 from maze_mujoco.cli import ArgumentParser, add_config_arguments
 from maze_mujoco.layout import Cell, Layout, load_layout, text_map
-from maze_mujoco.vector import Collector, EnvPool, Move, make_env_pool
+from maze_mujoco.vector import Collector, EnvPool, Move, WorkerDied, make_env_pool
 
 ENV_IDS = {
     "physical": "maze_mujoco/TreasureMazeGrid-v0",
@@ -849,6 +849,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
             save_run(run)
             write_json(run.run_dir / "metrics.json", run_metrics(run))
             metrics = {"stopped": "interrupted"}
+        except WorkerDied as err:  # train_run saved the run on its way out
+            print(f"{prog}: error: {err}; continue with --resume {run.run_dir}", file=sys.stderr)
+            return 1
         if metrics["stopped"] == "interrupted":
             print(f"interrupted: checkpoint saved; continue with --resume {run.run_dir}")
             return interrupted_exit_code(caught)

@@ -58,6 +58,10 @@ the learner sooner or later, so when the processes outnumber the cores the learn
 with a core each, nothing changes."""
 
 
+class WorkerDied(RuntimeError):
+    """An env's worker process ended (killed, out of memory) while the trainer needed it."""
+
+
 class RandomStart(gym.Wrapper):
     """Start every episode on a random free cell, unless ``reset`` names ``start_cell``.
 
@@ -198,16 +202,16 @@ class EnvPool:
         self.drain()
         if self._env is not None:
             return [self._env.reset(seed=seed)[0]]
-        for i, pipe in enumerate(self._pipes):
-            pipe.send(("reset", seed + i))
-        return [pipe.recv() for pipe in self._pipes]
+        for i in range(self.num_envs):
+            self._send(i, ("reset", seed + i))
+        return [self._recv(i) for i in range(self.num_envs)]
 
     def send(self, i: int, obs: np.ndarray, action: int) -> None:
         """Start env ``i``'s move ``action``, picked from its observation ``obs``."""
         self._obs[i], self._actions[i] = obs, int(action)
         self._busy.add(i)
         if self._env is None:
-            self._pipes[i].send(("step", int(action)))
+            self._send(i, ("step", int(action)))
 
     def wait(self) -> list[Move]:
         """Block until a move has finished; every finished move, in env order."""
@@ -224,7 +228,31 @@ class EnvPool:
         if self._env is not None:
             return []
         ready = [i for i in sorted(self._busy) if self._pipes[i].poll()]
-        return [self._move(i, self._pipes[i].recv()) for i in ready]
+        return [self._move(i, self._recv(i)) for i in ready]
+
+    def _send(self, i: int, message: tuple) -> None:
+        try:
+            self._pipes[i].send(message)
+        except OSError:  # BrokenPipeError: the worker is gone
+            raise self._died(i) from None
+
+    def _recv(self, i: int):
+        try:
+            return self._pipes[i].recv()
+        except (EOFError, OSError):
+            raise self._died(i) from None
+
+    def _died(self, i: int) -> WorkerDied:
+        proc = self._procs[i]
+        proc.join(1.0)
+        code = proc.exitcode
+        if code is None:
+            how = "its pipe broke"
+        elif code < 0:
+            how = f"killed by signal {-code}"
+        else:
+            how = f"exit code {code}"
+        return WorkerDied(f"the worker of env {i} (pid {proc.pid}) stopped mid-run ({how})")
 
     def _move(self, i: int, result: tuple) -> Move:
         self._busy.discard(i)
@@ -250,7 +278,7 @@ class EnvPool:
             self.drain()
             for pipe in self._pipes:
                 pipe.send(("close", None))
-        except (EOFError, BrokenPipeError, OSError):
+        except (WorkerDied, OSError):
             pass
         for proc in self._procs:
             proc.join(CLOSE_TIMEOUT)
@@ -335,6 +363,7 @@ __all__ = [
     "EnvPool",
     "Move",
     "RandomStart",
+    "WorkerDied",
     "make_env_pool",
     "step_and_continue",
 ]

@@ -22,6 +22,7 @@ from maze_mujoco.atomic import atomic_write, atomic_write_text, temp_path
 from maze_mujoco.checkpoint import CheckpointError, load_checkpoint
 from maze_mujoco.grid import GridMoves
 from maze_mujoco.train import main, preset_config, train
+from maze_mujoco.vector import EnvPool
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = ["--no-progress", "--no-video", "--no-record"]
@@ -502,3 +503,26 @@ def test_no_fault_crashes_a_training_run(monkeypatch):
     assert all(trunc or term for _, term, trunc, _ in pushed)
     stored = agent.buffer.obs[: len(agent.buffer)], agent.buffer.next_obs[: len(agent.buffer)]
     assert all(np.isfinite(a).all() and (a >= 0).all() and (a <= 1).all() for a in stored)
+
+
+def test_a_killed_worker_is_a_clear_error_and_the_run_resumes(tmp_path, capsys, monkeypatch):
+    """An env worker killed mid-run (out of memory, kill -9): one line naming it, the run saved."""
+    real_send, sends = EnvPool.send, [0]
+
+    def send(self, i, obs, action):
+        sends[0] += 1
+        if sends[0] == 150 and self.in_workers:
+            os.kill(self._procs[1].pid, signal.SIGKILL)
+        real_send(self, i, obs, action)
+
+    monkeypatch.setattr(EnvPool, "send", send)
+    out = tmp_path / "run"
+    argv = ["--env", "ideal", "--envs", "2", "--out", str(out), "--max-moves", "600", *QUIET]
+    assert main([*argv, "--keep-going"]) == 1
+    err = capsys.readouterr().err
+    assert "the worker of env 1" in err and "killed by signal 9" in err, err
+    assert "--resume" in err and "Traceback" not in err
+    saved = load_checkpoint(out / "checkpoint.pt")
+    assert 100 < saved["agent"]["moves"] < 600
+    monkeypatch.setattr(EnvPool, "send", real_send)
+    assert main(["--resume", str(out), "--max-moves", "700", *QUIET]) == 0
