@@ -109,11 +109,8 @@ class QNetwork(nn.Module):
             nn.ReLU(),
             nn.Linear(hidden_size, n_actions),
         )
-
-    @property
-    def linears(self) -> list[nn.Linear]:
-        """The Linear layers, input to output."""
-        return [m for m in self.layers if isinstance(m, nn.Linear)]
+        self.linears = [m for m in self.layers if isinstance(m, nn.Linear)]
+        """The Linear layers, input to output (the same modules as in ``layers``)."""
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         # The layers' maths without their module calls: at this size a module call's Python
@@ -137,9 +134,9 @@ class QNetwork(nn.Module):
         """Backpropagation by hand: the gradient of ``sum(grad_out * output)`` for every
         parameter, in ``parameters()`` order, from the :meth:`activations` ``xs``.
 
-        What autograd computes (tested), in a third of the tensor operations and without the
-        graph: for ``y = x @ W.T + b``, ``dW = g.T @ x``, ``db = g.sum(0)``, ``dx = g @ W``,
-        and a ReLU passes the gradient only where its output is positive.
+        What autograd computes (tested), with fewer tensor operations and no graph: for
+        ``y = x @ W.T + b``, ``dW = g.T @ x``, ``db = g.sum(0)``, ``dx = g @ W``, and a ReLU
+        passes the gradient only where its output is positive.
         """
         grads: list[torch.Tensor] = []
         g = grad_out
