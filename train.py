@@ -1,5 +1,5 @@
 """Train the DQN on a treasure maze: ``python train.py --help``."""
 
-from maze_mujoco.train import main
+from maze_mujoco.cli.train import main
 
 raise SystemExit(main())

@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from maze_mujoco.grid import make_grid_env
-from maze_mujoco.layout import Layout, load_layout
-from maze_mujoco.recording import CAMERA_SIZE, MAX_EPISODE_MOVES, QFunction, record_episodes
+from maze_mujoco.layout import MAX_EPISODE_MOVES, Layout, load_layout
+from maze_mujoco.recording import CAMERA_SIZE, record_episodes
+from maze_mujoco.rollout import QFunction
 
 
 def optimal_q(layout: Layout) -> QFunction:

@@ -1,6 +1,6 @@
 """Moves and wall seconds to solve the maze: both presets against Stable-Baselines3's DQN.
 
-Every method is judged by the same rule as the trainer (``maze_mujoco.train.check_solved``:
+Every method is judged by the same rule as the trainer (``maze_mujoco.evaluation.check_solved``:
 the greedy episode from the start on the trained env reaches the treasure in the BFS-optimal
 moves) after every learning move, on the same env, seeds and machine, one run at a time::
 
@@ -27,8 +27,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from maze_mujoco.config import preset_config
+from maze_mujoco.envs import make_env
+from maze_mujoco.evaluation import check_solved
 from maze_mujoco.layout import load_layout
-from maze_mujoco.train import check_solved, make_env, preset_config, train
+from maze_mujoco.trainer import train
 
 TUTORIAL_EPS_MOVES = 1_000 + 460
 """Moves at which the tutorial's epsilon (0.995 per step after 1,000 moves) reaches 0.1."""

@@ -22,9 +22,9 @@ import time
 import mujoco
 import numpy as np
 
+from maze_mujoco.envs import ENV_IDS
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
-from maze_mujoco.train import ENV_IDS
 from maze_mujoco.vector import make_env_pool
 
 

@@ -31,15 +31,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from maze_mujoco.recording import TrainingRecorder, episode_row
-from maze_mujoco.train import (
-    Policy,
-    prepare_run_dir,
-    preset_config,
-    start_run,
-    train_run,
-    write_json,
-)
+from maze_mujoco.config import preset_config
+from maze_mujoco.policy import Policy
+from maze_mujoco.recording import TrainingRecorder
+from maze_mujoco.runs import parse_episode_row, prepare_run_dir, write_json
+from maze_mujoco.trainer import start_run, train_run
 
 RSS_LIMIT = (0.10, 50.0)
 """Flat memory: the last quarter's median RSS at most 10 % and 50 MiB above the first's."""
@@ -64,7 +60,7 @@ def open_fds() -> int:
 
 def parse_row(header: list[str], line: str) -> dict[str, object]:
     """One ``episodes.csv`` row as a dict, numbers as numbers."""
-    return episode_row(dict(zip(header, line.rstrip("\r\n").split(","), strict=True)))
+    return parse_episode_row(dict(zip(header, line.rstrip("\r\n").split(","), strict=True)))
 
 
 class Watcher(threading.Thread):

@@ -13,29 +13,30 @@ import os
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"
 
-from gymnasium.envs.registration import register  # noqa: E402
-
-from maze_mujoco.layout import LAYOUTS  # noqa: E402, Layout, load_layout, parse_layout
-
-__version__ = "0.1.0"
-
-MAX_MOVES = 100
-"""Default time limit of the grid envs, in moves."""
-
-register(
-    id="maze_mujoco/TreasureMaze-v0",
-    entry_point="maze_mujoco.env:TreasureMazeEnv",
-    max_episode_steps=2000,
-)
-register(
-    id="maze_mujoco/TreasureMazeGrid-v0",
-    entry_point="maze_mujoco.grid:make_grid_env",
-    max_episode_steps=MAX_MOVES,
-)
-register(
-    id="maze_mujoco/TreasureMazeIdeal-v0",
-    entry_point="maze_mujoco.ideal:IdealMazeEnv",
-    max_episode_steps=MAX_MOVES,
+from maze_mujoco.envs import ENV_IDS, make_env, register_envs  # noqa: E402
+from maze_mujoco.layout import (  # noqa: E402
+    LAYOUTS,
+    MAX_EPISODE_MOVES,
+    Layout,
+    load_layout,
+    parse_layout,
 )
 
-__all__ = ["LAYOUTS", "Layout", "MAX_MOVES", "load_layout", "parse_layout", "__version__"]
+__version__ = "0.2.0"
+
+MAX_MOVES = MAX_EPISODE_MOVES
+"""Default time limit of the grid envs, in moves (the name this package has always exported)."""
+
+register_envs()
+
+__all__ = [
+    "ENV_IDS",
+    "LAYOUTS",
+    "MAX_EPISODE_MOVES",
+    "MAX_MOVES",
+    "Layout",
+    "__version__",
+    "load_layout",
+    "make_env",
+    "parse_layout",
+]

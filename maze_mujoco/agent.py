@@ -1,15 +1,15 @@
-"""The DQN agent: Q-network, preallocated replay buffer and the pure pieces of the update.
+"""The DQN agent: a Q-network built from the env's spaces, preallocated replay, the update.
 
 The tutorial's agent with its bugs fixed: one step counter, incremented once per move, drives
 the target sync (the tutorial never incremented it and so synced on every gradient step); only
 treasure and traps are terminal, a time-out is bootstrapped; the replay buffer is preallocated
 arrays sampled with one vectorised index draw instead of ``random.sample`` over a deque.
 
-A gradient step of this tiny network is mostly framework overhead, paid for every move the
-robot makes, so :meth:`DQNAgent.learn` draws a move's batches at once, values their next
-states with the target network in one pass, and backpropagates by hand
-(:meth:`QNetwork.gradients`) into a fused Adam: the same weights as autograd and
-``torch.optim.Adam`` (tested), at about three quarters of the time.
+The network comes from :mod:`maze_mujoco.networks` (an MLP for a vector observation, a CNN for
+a grid of channels) and learns through one path for all of them: autograd and
+``torch.optim.Adam``. :meth:`DQNAgent.learn` draws a move's batches in one call and values
+all their next states with the target network in one pass (it does not change between a
+move's gradient steps).
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
-from torch.optim.adam import adam
+from gymnasium import spaces
+
+from maze_mujoco.networks import NETWORKS, build_network, network_spec
 
 LOSSES = ("mse", "huber")
 
@@ -31,8 +32,11 @@ LOSSES = ("mse", "huber")
 class AgentConfig:
     """Hyperparameters of the DQN agent."""
 
+    network: str = "auto"
+    """Q-network: mlp (vector observations), cnn (a grid of channels) or auto (by the
+    observation's shape)."""
     hidden_size: int = 128
-    """Units in each of the Q-network's two hidden layers."""
+    """Units in each of the Q-network's two hidden layers (the CNN's head)."""
     lr: float = 1e-3
     """Adam learning rate."""
     gamma: float = 0.99
@@ -69,18 +73,13 @@ def td_target(
     return reward + gamma * (1.0 - terminated) * next_q
 
 
-def td_loss(error: torch.Tensor, kind: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """The TD loss of the errors ``Q(s, a) - target`` of a batch and its gradient per error.
-
-    ``mse``: ``mean(e**2)``, gradient ``2 e / n``. ``huber`` (smooth L1 with beta 1, as
-    ``F.smooth_l1_loss``): ``e**2 / 2`` inside ``|e| < 1``, ``|e| - 1/2`` outside, averaged;
-    gradient ``clamp(e, -1, 1) / n``.
-    """
-    n = error.numel()
+def td_loss(q: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    """The TD loss between ``Q(s, a)`` and its target: ``mse`` (the tutorial's) or ``huber``
+    (smooth L1 with beta 1, quadratic inside an error of 1 and linear outside)."""
     if kind == "mse":
-        return error.square().mean(), error * (2.0 / n)
+        return F.mse_loss(q, target)
     if kind == "huber":
-        return F.smooth_l1_loss(error, torch.zeros_like(error)), error.clamp(-1.0, 1.0) / n
+        return F.smooth_l1_loss(q, target)
     raise ValueError(f"loss must be one of {LOSSES}, got {kind!r}")
 
 
@@ -94,107 +93,7 @@ def should_sync_target(moves: int, every: int) -> bool:
     return moves > 0 and moves % every == 0
 
 
-# --- network and replay ----------------------------------------------------------------------
-
-
-class QNetwork(nn.Module):
-    """Two hidden layers with ReLU: normalised ``(row, col)`` in, one Q-value per action out."""
-
-    def __init__(self, obs_dim: int = 2, n_actions: int = 4, hidden_size: int = 128):
-        super().__init__()
-        self.layers = nn.Sequential(
-            nn.Linear(obs_dim, hidden_size),
-            nn.ReLU(),
-            nn.Linear(hidden_size, hidden_size),
-            nn.ReLU(),
-            nn.Linear(hidden_size, n_actions),
-        )
-        self.linears = [m for m in self.layers if isinstance(m, nn.Linear)]
-        """The Linear layers, input to output (the same modules as in ``layers``)."""
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        # The layers' maths without their module calls: at this size a module call's Python
-        # costs about as much as the layer's matmul.
-        *hidden, out = self.linears
-        x = obs
-        for layer in hidden:
-            x = torch.relu(F.linear(x, layer.weight, layer.bias))
-        return F.linear(x, out.weight, out.bias)
-
-    def activations(self, obs: torch.Tensor) -> list[torch.Tensor]:
-        """The input of every Linear layer and the output, for a batch ``(n, obs_dim)``."""
-        *hidden, out = self.linears
-        xs = [obs]
-        for layer in hidden:
-            xs.append(torch.addmm(layer.bias, xs[-1], layer.weight.t()).relu_())
-        xs.append(torch.addmm(out.bias, xs[-1], out.weight.t()))
-        return xs
-
-    def gradients(self, xs: list[torch.Tensor], grad_out: torch.Tensor) -> list[torch.Tensor]:
-        """Backpropagation by hand: the gradient of ``sum(grad_out * output)`` for every
-        parameter, in ``parameters()`` order, from the :meth:`activations` ``xs``.
-
-        What autograd computes (tested), with fewer tensor operations and no graph: for
-        ``y = x @ W.T + b``, ``dW = g.T @ x``, ``db = g.sum(0)``, ``dx = g @ W``, and a ReLU
-        passes the gradient only where its output is positive.
-        """
-        grads: list[torch.Tensor] = []
-        g = grad_out
-        layers = self.linears
-        for i in reversed(range(len(layers))):
-            grads[:0] = [g.t() @ xs[i], g.sum(0)]
-            if i > 0:  # xs[i] is the ReLU output that fed layer i
-                g = (g @ layers[i].weight).masked_fill_(xs[i] <= 0, 0.0)
-        return grads
-
-
-class Adam:
-    """Adam on a fixed list of parameters, through PyTorch's fused kernel.
-
-    The update of ``torch.optim.Adam(params, lr, fused=True)``, bit for bit (tested), called
-    through its functional form ``torch.optim.adam.adam``: without the optimiser object's
-    per-step Python (hooks, parameter groups, lazy state, zeroing ``.grad``). With the module
-    calls :class:`QNetwork` skips, that is about a sixth of a gradient step of this network.
-    Gradients come in as a list, from ``torch.autograd.grad``.
-    """
-
-    def __init__(
-        self, params: list[nn.Parameter], lr: float, betas=(0.9, 0.999), eps: float = 1e-8
-    ):
-        self.params = list(params)
-        self.lr, self.betas, self.eps = lr, betas, eps
-        self.exp_avg = [torch.zeros_like(p) for p in self.params]
-        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
-        self.step_count = [torch.zeros((), dtype=torch.float32) for _ in self.params]
-
-    @torch.no_grad()
-    def step(self, grads: list[torch.Tensor]) -> None:
-        """Move every parameter along its gradient in ``grads`` (same order as the params)."""
-        adam(
-            self.params, grads, self.exp_avg, self.exp_avg_sq, [], self.step_count, fused=True,
-            amsgrad=False, beta1=self.betas[0], beta2=self.betas[1], lr=self.lr,
-            weight_decay=0.0, eps=self.eps, maximize=False,
-        )  # fmt: skip
-
-    def state_dict(self) -> dict[str, list[torch.Tensor]]:
-        """The moment estimates and step counts, as tensors (loadable with ``weights_only``)."""
-        return {
-            "exp_avg": [t.clone() for t in self.exp_avg],
-            "exp_avg_sq": [t.clone() for t in self.exp_avg_sq],
-            "step": [t.clone() for t in self.step_count],
-        }
-
-    def load_state_dict(self, state: dict[str, list[torch.Tensor]]) -> None:
-        """Restore :meth:`state_dict`; raises ``ValueError`` if it does not fit the params."""
-        for name, mine in (("exp_avg", self.exp_avg), ("exp_avg_sq", self.exp_avg_sq),
-                           ("step", self.step_count)):  # fmt: skip
-            theirs = state[name]
-            if len(theirs) != len(mine) or any(
-                a.shape != b.shape for a, b in zip(theirs, mine, strict=True)
-            ):
-                raise ValueError(f"optimizer state {name!r} does not fit the network")
-            for a, b in zip(mine, theirs, strict=True):
-                a.copy_(b)
+# --- replay ----------------------------------------------------------------------------------
 
 
 class ReplayBuffer:
@@ -202,12 +101,13 @@ class ReplayBuffer:
 
     FIELDS = ("obs", "action", "reward", "next_obs", "terminated")
 
-    def __init__(self, capacity: int, obs_dim: int = 2):
+    def __init__(self, capacity: int, obs_shape: tuple[int, ...] = (2,)):
+        """Room for ``capacity`` transitions of observations shaped ``obs_shape`` (float32)."""
         if capacity < 1:
             raise ValueError(f"replay buffer capacity must be at least 1, got {capacity}")
         self.capacity = capacity
-        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
+        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
         self.action = np.zeros(capacity, dtype=np.int64)
         self.reward = np.zeros(capacity, dtype=np.float32)
         self.terminated = np.zeros(capacity, dtype=np.float32)
@@ -271,25 +171,40 @@ class ReplayBuffer:
 
 
 class DQNAgent:
-    """Epsilon-greedy DQN with a target network, experience replay and Adam."""
+    """Epsilon-greedy DQN with a target network, experience replay and Adam.
 
-    def __init__(self, config: AgentConfig, obs_dim: int = 2, n_actions: int = 4, seed: int = 0):
+    The Q-network and the replay buffer take their shapes from ``observation_space`` and
+    ``action_space`` (see :func:`~maze_mujoco.networks.network_spec`).
+    """
+
+    def __init__(
+        self,
+        config: AgentConfig,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        seed: int = 0,
+    ):
         if config.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {config.loss!r}")
+        if config.network not in NETWORKS:
+            raise ValueError(f"network must be one of {NETWORKS}, got {config.network!r}")
         self.config = config
-        self.n_actions = n_actions
+        self.spec = network_spec(observation_space, action_space, config.network,
+                                 config.hidden_size)  # fmt: skip
+        """The network's kind and shapes, as a checkpoint records them."""
+        self.n_actions = self.spec["n_actions"]
         self.rng = np.random.default_rng(seed)
         """Exploration and replay sampling: the agent's own generator, never the global one."""
         # Seed the weights without leaving the global torch generator changed.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.online = QNetwork(obs_dim, n_actions, config.hidden_size)
-            self.target = QNetwork(obs_dim, n_actions, config.hidden_size)
+            self.online = build_network(self.spec)
+            self.target = build_network(self.spec)
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
-        self.params = list(self.online.parameters())
-        self.optimizer = Adam(self.params, lr=config.lr)
-        self.buffer = ReplayBuffer(config.buffer_size, obs_dim)
+        # fused: one kernel for all the parameters, the fastest Adam for a network this small.
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.lr, fused=True)
+        self.buffer = ReplayBuffer(config.buffer_size, tuple(self.spec["obs_shape"]))
         self.moves = 0
         """The one step counter: incremented once per stored move, it drives the target sync."""
         self.train_steps = 0
@@ -307,9 +222,8 @@ class DQNAgent:
 
     @torch.no_grad()
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """Q-values of the online network for one observation ``(2,)`` or a batch ``(n, 2)``."""
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-        return self.online(x).numpy()
+        """Q-values of the online network for one observation or a batch of them."""
+        return self.online(torch.as_tensor(np.asarray(obs, dtype=np.float32))).numpy()
 
     def act(self, obs: np.ndarray, greedy: bool = False) -> int:
         """An epsilon-greedy action (the greedy one if ``greedy``)."""
@@ -337,39 +251,41 @@ class DQNAgent:
             self.target.load_state_dict(self.online.state_dict())
         return loss
 
-    @torch.no_grad()
     def learn(
         self, steps: int = 1, between_steps: Callable[[], None] | None = None
     ) -> float | None:
         """``steps`` gradient steps on replay batches; their mean loss (None for no step).
 
         The batches are drawn at once and the target network values all their next states in
-        one pass: it does not change between a move's gradient steps. ``between_steps`` runs
-        after each step but the last; the trainer starts envs' moves there, and may act.
+        one pass. ``between_steps`` runs after each step but the last; the trainer starts
+        envs' moves there, and may act.
         """
         if steps < 1:
             return None
         c = self.config
-        batches = self.buffer.sample(c.batch_size, self.rng, steps)
-        obs, action, reward, next_obs, terminated = batches
-        next_q_target = self.target(next_obs)
-        if not c.double_dqn:
-            targets = td_target(reward, next_q_target.max(dim=2).values, terminated, c.gamma)
+        obs, action, reward, next_obs, terminated = self.buffer.sample(
+            c.batch_size, self.rng, steps
+        )
+        with torch.no_grad():
+            next_q_target = self.target(next_obs)
+            if not c.double_dqn:
+                targets = td_target(reward, next_q_target.max(dim=-1).values, terminated, c.gamma)
         losses = []
         for i in range(steps):
             if c.double_dqn:  # the online network, as it is at this step, picks a'
-                xs = self.online.activations(torch.cat((obs[i], next_obs[i])))
-                xs, best = [x[: c.batch_size] for x in xs], xs[-1][c.batch_size :].argmax(dim=1)
-                next_q = next_q_target[i].gather(1, best.unsqueeze(1)).squeeze(1)
-                target = td_target(reward[i], next_q, terminated[i], c.gamma)
+                with torch.no_grad():
+                    best = self.online(next_obs[i]).argmax(dim=1, keepdim=True)
+                    next_q = next_q_target[i].gather(1, best).squeeze(1)
+                    target = td_target(reward[i], next_q, terminated[i], c.gamma)
             else:
-                xs, target = self.online.activations(obs[i]), targets[i]
-            a = action[i].unsqueeze(1)
-            loss, grad = td_loss(xs[-1].gather(1, a).squeeze(1) - target, c.loss)
-            grad_q = torch.zeros_like(xs[-1]).scatter_(1, a, grad.unsqueeze(1))
-            self.optimizer.step(self.online.gradients(xs, grad_q))
+                target = targets[i]
+            q = self.online(obs[i]).gather(1, action[i].unsqueeze(1)).squeeze(1)
+            loss = td_loss(q, target, c.loss)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
             self.train_steps += 1
-            losses.append(loss)
+            losses.append(loss.detach())
             if between_steps is not None and i + 1 < steps:
                 between_steps()
         return float(torch.stack(losses).mean())

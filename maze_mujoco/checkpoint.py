@@ -1,9 +1,14 @@
 """Checkpoints that lose nothing: written atomically, read with ``weights_only=True``, checked.
 
 A checkpoint is one ``torch.save`` of plain containers and tensors: the agent's networks,
-optimiser, replay buffer, counters and RNG state, the trainer's counters, the config and the
-layout it was trained on. Anything that is not such a file, or that was trained on another
-layout or network shape, raises :class:`CheckpointError` with a message for a person.
+optimiser, replay buffer, counters and RNG state, the trainer's counters, the config, the
+layout it was trained on and its network's spec (kind and shapes, see
+:mod:`maze_mujoco.networks`). Anything that is not such a file, or that was trained on another
+layout or network, raises :class:`CheckpointError` with a message for a person.
+
+Version 1 checkpoints (maze-mujoco 0.1, before networks had a kind) still load as policies,
+to evaluate, render and record: their network is the tutorial's MLP, with the same weights'
+names. They cannot be resumed: their optimiser state is of a kind this version no longer has.
 
 Every run file that must survive a crash (``checkpoint.pt``, ``metrics.json``, ``config.json``)
 goes through :func:`maze_mujoco.atomic.atomic_write`: a ``kill -9`` at any moment leaves either
@@ -27,7 +32,9 @@ from maze_mujoco import atomic
 
 CHECKPOINT_NAME = "checkpoint.pt"
 FORMAT = "maze-mujoco-dqn"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
+"""Versions whose policy loads; only :data:`VERSION` resumes."""
 REQUIRED_KEYS = ("format", "version", "config", "layout", "network", "agent", "trainer")
 
 
@@ -85,9 +92,10 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(_refusal(file, err)) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{file} is not a maze-mujoco DQN checkpoint")
-    if data.get("version") != VERSION:
+    if data.get("version") not in READABLE_VERSIONS:
         raise CheckpointError(
-            f"{file} has checkpoint version {data.get('version')}, this code reads {VERSION}"
+            f"{file} has checkpoint version {data.get('version')}, this code reads "
+            f"{', '.join(map(str, READABLE_VERSIONS))}"
         )
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
@@ -112,10 +120,30 @@ def check_layout(data: dict[str, Any], grid: tuple[str, ...], source: str = "che
         )
 
 
-def check_network(data: dict[str, Any], obs_dim: int, n_actions: int, hidden_size: int) -> None:
-    """Raise :class:`CheckpointError` unless the checkpoint's network has this shape."""
+def network_spec_of(data: dict[str, Any]) -> dict[str, Any]:
+    """The network spec a checkpoint records (a version 1 one is the tutorial's MLP)."""
     net = data["network"]
-    want = {"obs_dim": obs_dim, "n_actions": n_actions, "hidden_size": hidden_size}
-    got = {k: net.get(k) for k in want}
-    if got != want:
-        raise CheckpointError(f"checkpoint network shape {got} does not match the expected {want}")
+    if data.get("version") == 1:
+        return {
+            "kind": "mlp",
+            "obs_shape": [int(net.get("obs_dim", 2))],
+            "n_actions": int(net.get("n_actions", 4)),
+            "hidden_size": int(net.get("hidden_size", 128)),
+        }
+    return dict(net)
+
+
+def check_resumable(data: dict[str, Any], source: str = "checkpoint") -> None:
+    """Raise :class:`CheckpointError` unless training can continue from ``data``."""
+    if data.get("version") != VERSION:
+        raise CheckpointError(
+            f"{source} has checkpoint version {data.get('version')} (an older maze-mujoco): its "
+            "policy can be evaluated, rendered and recorded, but training cannot resume from it"
+        )
+
+
+def check_network(data: dict[str, Any], spec: dict[str, Any], source: str = "checkpoint") -> None:
+    """Raise :class:`CheckpointError` unless the checkpoint's network is ``spec``."""
+    got = network_spec_of(data)
+    if got != spec:
+        raise CheckpointError(f"{source}: its network shape {got} does not match this run's {spec}")

@@ -46,22 +46,34 @@ MAX_SPEED = 5.0
 MAX_YAW_RATE = 50.0
 """Bounds of the observed velocities (m/s, rad/s): far beyond what the motors can reach."""
 
-TIPPED_OVER = "the robot tipped over"
 UPRIGHT_COS = 0.9
 """The robot counts as upright while its up-axis is within ~25 degrees of vertical."""
 
 Pose = tuple[float, float, float]
 
-FAULT_WARNINGS: dict[int, str] = {
-    int(mujoco.mjtWarning.mjWARN_BADQACC): "the physics diverged (bad accelerations) and "
-    "MuJoCo reset the simulation",
-    int(mujoco.mjtWarning.mjWARN_BADQPOS): "the physics produced invalid positions",
-    int(mujoco.mjtWarning.mjWARN_BADQVEL): "the physics produced invalid velocities",
-    int(mujoco.mjtWarning.mjWARN_BADCTRL): "a wheel command was not a finite number",
-    int(mujoco.mjtWarning.mjWARN_CONTACTFULL): "the contact buffer overflowed",
-    int(mujoco.mjtWarning.mjWARN_CNSTRFULL): "the constraint buffer overflowed",
+FAULTS: dict[str, str] = {
+    "diverged": "the physics diverged (bad accelerations) and MuJoCo reset the simulation",
+    "bad_qpos": "the physics produced invalid positions",
+    "bad_qvel": "the physics produced invalid velocities",
+    "bad_ctrl": "a wheel command was not a finite number",
+    "contact_overflow": "the contact buffer overflowed",
+    "constraint_overflow": "the constraint buffer overflowed",
+    "non_finite": "the physics produced NaN or infinite state",
+    "tipped_over": "the robot tipped over",
+    "stuck": "the robot got stuck: it did not arrive at its setpoint in time",
 }
-"""MuJoCo warnings after which the simulation no longer describes the robot."""
+"""Every way the physics can end an episode early: a short name (``info["fault"]``, the
+episode's outcome label) and the sentence for a person (``info["truncation_reason"]``)."""
+
+FAULT_WARNINGS: dict[int, str] = {
+    int(mujoco.mjtWarning.mjWARN_BADQACC): "diverged",
+    int(mujoco.mjtWarning.mjWARN_BADQPOS): "bad_qpos",
+    int(mujoco.mjtWarning.mjWARN_BADQVEL): "bad_qvel",
+    int(mujoco.mjtWarning.mjWARN_BADCTRL): "bad_ctrl",
+    int(mujoco.mjtWarning.mjWARN_CONTACTFULL): "contact_overflow",
+    int(mujoco.mjtWarning.mjWARN_CNSTRFULL): "constraint_overflow",
+}
+"""MuJoCo warnings after which the simulation no longer describes the robot, by fault name."""
 
 
 def yaw_from_quat(w: float, x: float, y: float, z: float) -> float:
@@ -103,9 +115,12 @@ class TreasureMazeEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
 
         joint = self.model.body(ROBOT_BODY).jntadr[0]
-        self._qpos_adr = int(self.model.jnt_qposadr[joint])
-        self._qvel_adr = int(self.model.jnt_dofadr[joint])
-        self._body = self.model.body(ROBOT_BODY).id
+        self.qpos_adr = int(self.model.jnt_qposadr[joint])
+        """Where the robot's free joint (x, y, z, qw, qx, qy, qz) starts in ``data.qpos``."""
+        self.qvel_adr = int(self.model.jnt_dofadr[joint])
+        """Where its velocities (vx, vy, vz, wx, wy, wz) start in ``data.qvel``."""
+        self.body = self.model.body(ROBOT_BODY).id
+        """The robot body's id."""
         self._actuators = [self.model.actuator(name).id for name in WHEEL_ACTUATORS]
         self.max_wheel_speed = float(self.model.actuator_ctrlrange[self._actuators[0], 1])
         self._renderer: mujoco.Renderer | None = None
@@ -125,49 +140,51 @@ class TreasureMazeEnv(gym.Env):
 
     def pose(self) -> Pose:
         """The robot's ``(x, y, yaw)`` in the world."""
-        a = self._qpos_adr
+        a = self.qpos_adr
         x, y, _, qw, qx, qy, qz = self.data.qpos[a : a + 7].tolist()
         return x, y, yaw_from_quat(qw, qx, qy, qz)
 
     def cell(self) -> Cell:
         """The cell under the robot's centre."""
-        a = self._qpos_adr
+        a = self.qpos_adr
         x, y = self.data.qpos[a : a + 2].tolist()
         return self.layout.world_to_cell(x, y)
 
     def upright(self) -> bool:
         """Whether the robot stands on its wheels (up-axis near vertical)."""
-        return float(self.data.xmat[self._body, 8]) > UPRIGHT_COS
+        return float(self.data.xmat[self.body, 8]) > UPRIGHT_COS
 
     def warning_counts(self) -> tuple[int, ...]:
         """How often each of :data:`FAULT_WARNINGS` has fired since the last reset."""
         return tuple(self.data.warning[w].number for w in FAULT_WARNINGS)
 
     def sim_fault(self, counts_before: tuple[int, ...]) -> str | None:
-        """Why the simulation stopped being valid since ``counts_before``, or ``None``."""
-        for (_, reason), before, now in zip(
+        """The :data:`FAULTS` name of why the simulation stopped being valid since
+        ``counts_before``, or ``None``."""
+        for (_, name), before, now in zip(
             FAULT_WARNINGS.items(), counts_before, self.warning_counts(), strict=True
         ):
             if now > before:
-                return reason
+                return name
         if not np.all(np.isfinite(self.data.qpos)) or not np.all(np.isfinite(self.data.qvel)):
-            return "the physics produced NaN or infinite state"
+            return "non_finite"
         return None
 
     def fault(self, counts_before: tuple[int, ...]) -> str | None:
-        """Why the episode cannot go on: an invalid simulation or a robot on its side."""
-        return self.sim_fault(counts_before) or (None if self.upright() else TIPPED_OVER)
+        """Why the episode cannot go on (a :data:`FAULTS` name): an invalid simulation or a
+        robot on its side."""
+        return self.sim_fault(counts_before) or (None if self.upright() else "tipped_over")
 
     def _obs(self) -> np.ndarray:
         x, y, yaw = self.pose()
-        v = self._qvel_adr
+        v = self.qvel_adr
         vx, vy, _, _, _, wz = self.data.qvel[v : v + 6].tolist()
         return np.array([x, y, math.cos(yaw), math.sin(yaw), vx, vy, wz])
 
     def place_robot(self, cell: Cell, yaw: float = 0.0) -> None:
         """Put the robot at rest on ``cell``'s centre, facing ``yaw``."""
         x, y = self.layout.cell_to_world(cell)
-        a = self._qpos_adr
+        a = self.qpos_adr
         z = self.model.body(ROBOT_BODY).pos[2]
         self.data.qpos[a : a + 7] = [x, y, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         self.data.qvel[:] = 0.0
@@ -184,7 +201,7 @@ class TreasureMazeEnv(gym.Env):
         noise = self.reset_noise_scale
         dx, dy, dyaw = self.np_random.uniform(-noise, noise, size=3) * [1.0, 1.0, 10.0]
         self.place_robot(cell, yaw + dyaw)
-        a = self._qpos_adr
+        a = self.qpos_adr
         self.data.qpos[a : a + 2] += [dx, dy]
         mujoco.mj_forward(self.model, self.data)
         return self._obs(), {"cell": cell}
@@ -212,7 +229,7 @@ class TreasureMazeEnv(gym.Env):
             reward, terminated = MOVE_REWARD * self.dt, False
         info = {"cell": cell, "upright": self.upright(), "sim_time": self.data.time}
         if fault:
-            info["truncation_reason"] = fault
+            info["fault"], info["truncation_reason"] = fault, FAULTS[fault]
         obs = np.nan_to_num(np.clip(self._obs(), -self._obs_high, self._obs_high))
         return obs, reward, terminated, fault is not None, info
 

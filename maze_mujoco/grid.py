@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 from gymnasium import spaces
 
-from maze_mujoco.env import TIPPED_OVER, TreasureMazeEnv, yaw_from_quat
+from maze_mujoco.env import FAULTS, TreasureMazeEnv, yaw_from_quat
 from maze_mujoco.ideal import grid_observation_space
 from maze_mujoco.layout import ACTION_NAMES, Layout, check_action, reward_terms
 
@@ -89,7 +89,9 @@ class GridMoves(gym.Wrapper):
     """Turns the continuous env into the tutorial's four moves; see the module docstring.
 
     ``info`` of every step holds ``cell``, ``target`` (the setpoint cell), ``pose`` (x, y, yaw),
-    ``sim_time`` and ``physics_steps`` of the move, ``arrived``, ``upright`` and the reward terms.
+    ``sim_time`` and ``physics_steps`` of the move, ``arrived``, ``upright`` and the reward terms;
+    a move the physics cut short adds ``fault`` (a name in :data:`~maze_mujoco.env.FAULTS`) and
+    ``truncation_reason`` (its sentence).
     """
 
     def __init__(self, env: TreasureMazeEnv, controller: MoveController | None = None):
@@ -103,8 +105,9 @@ class GridMoves(gym.Wrapper):
         model = self.base.model
         self._half_track = float(model.body("left_wheel").pos[1])
         self._rim_speed = self.base.max_wheel_speed * float(model.geom("left_wheel").size[0])
-        self._control_dt = model.opt.timestep * self.controller.substeps
-        self._max_updates = math.ceil(self.controller.timeout / self._control_dt)
+        self.control_dt = model.opt.timestep * self.controller.substeps
+        """Sim seconds between controller updates (and between listener calls)."""
+        self._max_updates = math.ceil(self.controller.timeout / self.control_dt)
         self.cell = self.layout.start
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -118,7 +121,7 @@ class GridMoves(gym.Wrapper):
         target = layout.move(self.cell, action)
         gx, gy = layout.cell_to_world(target)
         qpos, qvel = base.data.qpos, base.data.qvel
-        qa, va = base._qpos_adr, base._qvel_adr
+        qa, va = base.qpos_adr, base.qvel_adr
         r2, s2 = ctl.arrive_radius**2, ctl.settle_speed**2
         t0 = base.data.time
         counts = base.warning_counts()
@@ -150,9 +153,9 @@ class GridMoves(gym.Wrapper):
         if fault is not None:
             cell = self.cell  # the state is no longer the robot's: keep the last good cell
         elif not base.upright():
-            fault = TIPPED_OVER
+            fault = "tipped_over"
         elif not arrived and not layout.is_terminal(cell):
-            fault = f"the robot got stuck: it did not arrive within {ctl.timeout} s of sim time"
+            fault = "stuck"
         self.cell = cell
         terms = reward_terms(layout, cell)
         terminated = layout.is_terminal(cell)
@@ -161,14 +164,19 @@ class GridMoves(gym.Wrapper):
             "target": target,
             "action_name": ACTION_NAMES[action],
             "pose": base.pose(),
-            "sim_time": updates * self._control_dt,
+            "sim_time": updates * self.control_dt,
             "physics_steps": updates * ctl.substeps,
             "arrived": arrived,
             "upright": base.upright(),
             **terms,
         }
         if fault is not None:
-            info["truncation_reason"] = fault
+            info["fault"] = fault
+            info["truncation_reason"] = (
+                f"{FAULTS[fault]} (within {ctl.timeout} s of sim time)"
+                if fault == "stuck"
+                else FAULTS[fault]
+            )
         truncated = fault is not None and not terminated
         return layout.normalise(cell), sum(terms.values()), terminated, truncated, info
 

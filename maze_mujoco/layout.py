@@ -42,6 +42,10 @@ TRAP_REWARD = -10.0
 MOVE_REWARD = -0.1
 """The tutorial's rewards: treasure and trap end the episode, every other move costs 0.1."""
 
+MAX_EPISODE_MOVES = 100
+"""Moves before an episode is cut off (a time-out), unless an env or command is told otherwise:
+the tutorial had no limit at all."""
+
 # Actions in the tutorial's order and meaning: (row delta, col delta).
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
 ACTION_NAMES = ("up", "right", "down", "left")

@@ -35,16 +35,13 @@ package imports it except the CLI dispatcher and the trainer (lazily).
 
 from __future__ import annotations
 
-import argparse
-import csv
-import dataclasses
 import functools
 import math
 import os
 import platform
 import sys
 import uuid
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,6 +58,7 @@ from maze_mujoco.layout import (
     ACTION_NAMES,
     CELL_SIZE,
     COLORS,
+    MAX_EPISODE_MOVES,
     START,
     TRAP,
     TREASURE,
@@ -69,10 +67,17 @@ from maze_mujoco.layout import (
     Layout,
     load_layout,
 )
+from maze_mujoco.policy import q_table
+from maze_mujoco.rollout import (
+    Decision,
+    Episode,
+    Listener,
+    QFunction,
+    Step,
+    epsilon_greedy,
+    run_episode,
+)
 from maze_mujoco.scene import ROBOT_BODY, WHEEL_ACTUATORS
-
-QFunction = Callable[[np.ndarray], np.ndarray]
-"""Normalised observation ``(2,)`` or ``(n, 2)`` -> Q-values ``(4,)`` or ``(n, 4)``."""
 
 APPLICATION_ID = "maze_mujoco"
 SIM_TIME, MOVE, EPISODE, TRAIN_MOVE, WALL_TIME = "sim_time", "move", "episode", "moves", "wall_time"
@@ -104,8 +109,6 @@ Q_ARROW_LENGTH = 0.4 * CELL_SIZE
 """Longest Q arrow in metres: the best action's."""
 FLUSH_FRAMES = 500
 """Robot frames (10 s of sim time) buffered before they are sent to the file."""
-MAX_EPISODE_MOVES = 100
-"""Moves before a recorded episode stops, as the grid env's default time limit."""
 
 # Value colours: a perceptually ordered ramp (dark purple -> teal -> yellow, like viridis).
 VALUE_RAMP = np.array(
@@ -181,26 +184,6 @@ def flat_values(values: Mapping[str, Any], prefix: str = "") -> dict[str, str | 
         elif value is not None:
             out[name] = str(value)
     return out
-
-
-def episode_row(raw: Mapping[str, str]) -> dict[str, Any]:
-    """One row of ``episodes.csv`` (text per column) with numbers as numbers."""
-    row: dict[str, Any] = {}
-    for key, text in raw.items():
-        try:
-            row[key] = int(text)
-        except ValueError:
-            try:
-                row[key] = float(text)
-            except ValueError:
-                row[key] = text
-    return row
-
-
-def read_episode_log(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """The rows of a trainer's ``episodes.csv``, numbers as numbers."""
-    with open(path, newline="", encoding="utf-8") as f:
-        return [episode_row(raw) for raw in csv.DictReader(f)]
 
 
 # --- the file ------------------------------------------------------------------------------
@@ -345,37 +328,23 @@ def log_maze(rec: rr.RecordingStream, layout: Layout, model: mujoco.MjModel) -> 
 
 
 def log_robot_shape(rec: rr.RecordingStream, model: mujoco.MjModel) -> None:
-    """The robot's chassis, wheels, nose and casters under ``world/robot``, in its body frame."""
+    """The robot's chassis, wheels, nose and casters under ``world/robot``, in its body frame.
+
+    The geoms' poses come from ``mj_kinematics`` with the robot's free joint at the origin,
+    unrotated: there the world frame is the robot's own.
+    """
     root = model.body(ROBOT_BODY).id
-    ids, pos, quat, names = [], [], [], []
+    data = mujoco.MjData(model)
+    adr = int(model.jnt_qposadr[model.body(ROBOT_BODY).jntadr[0]])
+    data.qpos[adr : adr + 7] = [0, 0, 0, 1, 0, 0, 0]
+    mujoco.mj_kinematics(model, data)
     for g in range(model.ngeom):
-        body = int(model.geom_bodyid[g])
-        if int(model.body_rootid[body]) != root:
+        if int(model.body_rootid[model.geom_bodyid[g]]) != root:
             continue
-        # Wheel geoms sit on child bodies: compose their pose into the robot's frame.
-        p, q = model.geom_pos[g].copy(), model.geom_quat[g].copy()
-        while body != root:
-            bp, bq = model.body_pos[body], model.body_quat[body]
-            rotated = np.zeros(3)
-            mujoco.mju_rotVecQuat(rotated, p, bq)
-            p = rotated + bp
-            composed = np.zeros(4)
-            mujoco.mju_mulQuat(composed, bq, q)
-            q = composed
-            body = int(model.body_parentid[body])
-        ids.append(g)
-        pos.append(p)
-        quat.append(q)
-        names.append(model.geom(g).name or f"geom_{g}")
-    for i, g in enumerate(ids):
-        _log_geoms(rec, f"{ROBOT}/{names[i]}", model, [g], np.array([pos[i]]), np.array([quat[i]]))
-
-
-def policy_table(layout: Layout, q_function: QFunction) -> dict[Cell, np.ndarray]:
-    """Q-values of every free cell from one batched forward pass."""
-    cells = layout.free_cells
-    q = np.asarray(q_function(np.stack([layout.normalise(c) for c in cells])), dtype=np.float64)
-    return dict(zip(cells, q, strict=True))
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, data.geom_xmat[g])
+        name = model.geom(g).name or f"geom_{g}"
+        _log_geoms(rec, f"{ROBOT}/{name}", model, [g], data.geom_xpos[[g]], quat[None])
 
 
 def map_point(cell: Cell) -> tuple[float, float]:
@@ -439,7 +408,7 @@ def log_policy(
     rec: rr.RecordingStream, layout: Layout, q_function: QFunction, static: bool = True
 ) -> dict[Cell, np.ndarray]:
     """The greedy policy as one picture: free cells coloured by value (max Q), greedy arrows."""
-    table = policy_table(layout, q_function)
+    table = q_table(q_function, layout)
     cells = list(table)
     q = np.stack([table[c] for c in cells])
     log_map(rec, layout, dict(zip(cells, q.max(axis=1).tolist(), strict=True)), static=static)
@@ -511,13 +480,14 @@ class RecordingStats:
     camera_frames: int = 0
 
 
-class EpisodeRecorder:
-    """Records a grid env's episodes: robot frames from a listener, decisions per move.
+class EpisodeRecorder(Listener):
+    """Records a grid env's episodes: robot frames from the controller, decisions per move.
 
-    Drive it with :meth:`begin_episode`, then :meth:`before_move` / :meth:`after_move` around
-    every ``env.step``, and :meth:`end_episode`; :func:`record_episodes` does exactly that.
-    Rows are buffered and sent in columns (a few calls per :data:`FLUSH_FRAMES` frames rather
-    than several per frame), so recording costs little next to the physics.
+    A :class:`~maze_mujoco.rollout.Listener` of :func:`~maze_mujoco.rollout.run_episode`: the
+    reset begins an episode, each decision and step becomes a row, the end flushes. The robot's
+    frames come from the grid wrapper's controller updates (:meth:`on_update`). Rows are
+    buffered and sent in columns (a few calls per :data:`FLUSH_FRAMES` frames rather than
+    several per frame), so recording costs little next to the physics.
     """
 
     def __init__(self, rec: rr.RecordingStream, env: GridMoves, camera_fps: float | None = None):
@@ -525,7 +495,7 @@ class EpisodeRecorder:
         self.base: TreasureMazeEnv = env.base
         self.layout = env.layout
         model = self.base.model
-        self._qa = self.base._qpos_adr
+        self._qa = self.base.qpos_adr
         self._actuators = [model.actuator(n).id for n in WHEEL_ACTUATORS]
         self._sensors = [int(model.sensor_adr[model.sensor(n).id]) for n in WHEEL_SENSORS]
         self.camera_dt = 1.0 / camera_fps if camera_fps else None
@@ -571,6 +541,18 @@ class EpisodeRecorder:
         )
         rec.log(Q_ARROWS, rr.Arrows3D.from_fields(radii=0.008), static=True)
 
+    def on_reset(self, env, obs: np.ndarray, info: dict[str, Any]) -> None:
+        self.begin_episode(self.episode + 1)
+
+    def on_decision(self, env, move: int, decision: Decision) -> None:
+        self.before_move(decision.action, decision.q, decision.epsilon, decision.explored)
+
+    def on_step(self, env, move: int, step: Step, episode: Episode) -> None:
+        self.after_move(step.reward, step.info)
+
+    def on_end(self, env, episode: Episode) -> None:
+        self.end_episode()
+
     def detach(self) -> None:
         """Stop listening to the env."""
         if self.on_update in self.env.listeners:
@@ -603,7 +585,7 @@ class EpisodeRecorder:
         """Start episode ``episode`` on the env just reset: sim time runs on, the trail clears."""
         self.flush()
         if self.episode >= 0:  # one controller period after the last episode's end
-            self.offset += self._episode_end + self.env._control_dt
+            self.offset += self._episode_end + self.env.control_dt
         self.episode, self._return, self._path = episode, 0.0, []
         self._next_camera = 0.0
         self.rec.set_time(SIM_TIME, duration=self._now())
@@ -810,29 +792,13 @@ def record_episodes(
             log_policy(rec, layout, q_function)
         recorder = EpisodeRecorder(rec, env, camera_fps if camera_frames else None)
         rng = np.random.default_rng(seed)
+        actor = epsilon_greedy(q_function, epsilon, rng)
         for k in range(episodes):
-            obs, _ = env.reset(seed=seed if k == 0 else None)
-            recorder.begin_episode(k)
-            ret, outcome = 0.0, "timeout"
-            for _ in range(max_moves):
-                q = None if q_function is None else np.asarray(q_function(obs), dtype=np.float64)
-                explored = q is None or rng.random() < epsilon
-                action = int(rng.integers(4)) if explored else int(np.argmax(q))
-                recorder.before_move(action, q, 1.0 if q is None else epsilon, explored)
-                obs, reward, terminated, truncated, info = env.step(action)
-                recorder.after_move(float(reward), info)
-                ret += float(reward)
-                if terminated or truncated:
-                    outcome = (
-                        ("treasure" if tuple(info["cell"]) == layout.treasure else "trap")
-                        if terminated
-                        else "tipped over"
-                    )
-                    break
-            recorder.end_episode()
-            stats.returns.append(ret)
-            stats.moves.append(recorder.move - sum(stats.moves))
-            stats.outcomes.append(outcome)
+            episode = run_episode(env, actor, max_moves=max_moves, seed=seed if k == 0 else None,
+                                  listeners=[recorder])  # fmt: skip
+            stats.returns.append(episode.ret)
+            stats.moves.append(episode.moves)
+            stats.outcomes.append(str(episode.outcome))
         recorder.detach()
         stats.frames, stats.camera_frames = recorder.frames, recorder.camera_frames
         out.send_properties(
@@ -968,100 +934,3 @@ def record_training(
         if last is not None and layout is not None and q_function is not None:
             recorder.log_policy(last, layout, q_function)
     return Path(path)
-
-
-# --- the command ---------------------------------------------------------------------------
-
-
-@dataclass
-class RecordConfig:
-    """Record episodes of a checkpoint's policy (or random moves without one) to a Rerun file.
-
-    Open the file with `rerun FILE`.
-    """
-
-    episodes: int = 1
-    """Episodes to record, one after another on one timeline."""
-    seed: int = 0
-    """Seed of the env's start noise and of the exploration."""
-    epsilon: float = 0.0
-    """Chance of a random move instead of the greedy one (ignored without a checkpoint)."""
-    layout: str | None = None
-    """Maze without a checkpoint (default seed); with one it must match the checkpoint's."""
-    camera: bool = False
-    """Add JPEG frames of the top camera (slow: renders the scene)."""
-    camera_fps: float = CAMERA_FPS
-    """Camera frames per second of sim time."""
-    max_moves: int = MAX_EPISODE_MOVES
-    """Moves before an episode stops."""
-
-
-def main(argv: list[str] | None = None, prog: str | None = None) -> int:
-    """``maze-mujoco record [CHECKPOINT] -o rollout.rrd``: record episodes to a Rerun file."""
-    from maze_mujoco.cli import (
-        ArgumentParser,
-        add_config_arguments,
-        check_output_file,
-        config_from_args,
-    )
-
-    parser = ArgumentParser(
-        prog=prog,
-        description=RecordConfig.__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument(
-        "checkpoint",
-        nargs="?",
-        default=None,
-        help="a checkpoint.pt or a run folder holding one (default: random moves)",
-    )
-    parser.add_argument(
-        "-o",
-        "--output",
-        default="rollout.rrd",
-        help="the .rrd file to write (default: rollout.rrd)",
-    )
-    add_config_arguments(parser, RecordConfig)
-    ns = parser.parse_args(argv)
-    cfg = config_from_args(RecordConfig, ns)
-    prog = parser.prog
-    try:
-        check_output_file(ns.output)
-        q_function, properties = None, {}
-        layout = load_layout(cfg.layout or "seed")
-        if ns.checkpoint is not None:
-            from maze_mujoco.train import load_policy
-
-            policy = load_policy(ns.checkpoint)
-            if cfg.layout is not None and layout.grid != policy.layout.grid:
-                raise ValueError(
-                    f"--layout {cfg.layout!r} is not the layout the checkpoint was "
-                    f"trained on ({policy.layout.name!r})"
-                )
-            layout, q_function = policy.layout, policy
-            properties = {
-                "config": dataclasses.asdict(policy.config),
-                "checkpoint": {"path": str(ns.checkpoint)},
-            }
-        stats = record_episodes(
-            layout,
-            q_function,
-            ns.output,
-            episodes=cfg.episodes,
-            seed=cfg.seed,
-            epsilon=cfg.epsilon if q_function is not None else 1.0,
-            camera_frames=cfg.camera,
-            camera_fps=cfg.camera_fps,
-            max_moves=cfg.max_moves,
-            properties=properties,
-        )
-    except (ValueError, OSError) as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        return 2
-    episodes = ", ".join(
-        f"{o} in {m} moves (return {r:+.1f})"
-        for o, m, r in zip(stats.outcomes, stats.moves, stats.returns, strict=True)
-    )
-    print(f"wrote {stats.path}: {episodes}; open it with `rerun {stats.path}`")
-    return 0

@@ -9,7 +9,6 @@ robot drives onto trap and treasure cells exactly as onto free ones.
 from __future__ import annotations
 
 import math
-import sys
 from importlib.resources import files
 from pathlib import Path
 
@@ -25,7 +24,6 @@ from maze_mujoco.layout import (
     WALL,
     Cell,
     Layout,
-    load_layout,
 )
 
 ROBOT_XML = files("maze_mujoco.models").joinpath("robot.xml")
@@ -218,30 +216,3 @@ def build_model(layout: Layout) -> mujoco.MjModel:
 def export_scene(layout: Layout, path: str | Path) -> Path:
     """Write the compiled scene as one standalone MJCF file (no includes, no other files)."""
     return atomic_write_text(path, build_spec(layout).to_xml())
-
-
-def main(argv: list[str] | None = None, prog: str | None = None) -> int:
-    """``maze-mujoco export-scene``: write a layout's scene as MJCF for ``mujoco.viewer``."""
-    from maze_mujoco.cli import ArgumentParser, check_output_file
-
-    parser = ArgumentParser(
-        prog=prog,
-        description="Write the maze scene of a layout as a standalone MJCF file; open it with "
-        "`python -m mujoco.viewer --mjcf FILE`.",
-    )
-    parser.add_argument(
-        "--layout", default="seed", help="a layout name, a text map or a file (default: seed)"
-    )
-    parser.add_argument(
-        "-o", "--output", default="maze.xml", help="the MJCF file to write (default: maze.xml)"
-    )
-    args = parser.parse_args(argv)
-    try:
-        layout = load_layout(args.layout)
-        out = check_output_file(args.output)
-        export_scene(layout, out)
-    except (ValueError, OSError) as err:
-        print(f"{parser.prog}: error: {err}", file=sys.stderr)
-        return 2
-    print(f"wrote {out} ({layout.n_rows}x{layout.n_cols} layout {layout.name!r})")
-    return 0

@@ -19,7 +19,7 @@ so a seed gives the same weights on every run only with ``--envs 1``.
   ``forkserver``/``spawn``, which re-import the main module and need an ``if __name__ ==
   "__main__"`` guard). Forked workers inherit the parent's GL state and hang if they render
   after the parent made an EGL context; training workers never render, and the trainer probes
-  GL in a child process (``video.check_gl``) and builds its envs before anything renders.
+  GL in a child process (``gl.check_gl``) and builds its envs before anything renders.
   Workers ignore Ctrl-C: the trainer catches it, saves, and closes them. They run at a lower
   priority than the trainer (:data:`WORKER_NICE`).
 
@@ -43,8 +43,10 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-import maze_mujoco  # noqa: F401  (registers the envs, also in a worker that unpickles a factory)
+from maze_mujoco.env import FAULTS
+from maze_mujoco.envs import register_envs
 from maze_mujoco.layout import Cell, Layout
+from maze_mujoco.rollout import step_env
 
 WORKER_CONTEXT = "fork" if sys.platform.startswith("linux") else None
 """Start method of the workers: the fastest, and safe for workers that never render."""
@@ -97,6 +99,7 @@ class EnvFactory:
     def __call__(self) -> gym.Env:
         if self.in_worker:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        register_envs()  # also in a worker that unpickled this factory
         env = gym.make(self.env_id, layout=self.layout, max_episode_steps=self.max_episode_steps)
         return RandomStart(env) if self.random_start else env
 
@@ -118,22 +121,26 @@ class Move:
     following: np.ndarray
     """The observation the env's next action is picked from: ``next_obs``, or after an episode
     ended the first observation of the next one."""
-    fault: str | None = None
-    """Why the physics truncated the episode (``info["truncation_reason"]``), if it did."""
+    outcome: str | None = None
+    """How the episode ended with this move (:data:`maze_mujoco.rollout.OUTCOMES`), if it did."""
+
+    @property
+    def fault(self) -> str | None:
+        """The physics fault that truncated the episode (a name in ``FAULTS``), if one did."""
+        return self.outcome if self.outcome in FAULTS else None
 
 
 def step_and_continue(env: gym.Env, action: int) -> tuple:
-    """Step ``env``; where the episode ends, reset it. The fields of a :class:`Move` after env
-    index, observation and action: ``(next_obs, reward, terminated, truncated, cell, following,
-    fault)``.
+    """Step ``env`` (:func:`~maze_mujoco.rollout.step_env`); where the episode ends, reset it.
+    The fields of a :class:`Move` after env index, observation and action: ``(next_obs,
+    reward, terminated, truncated, cell, following, outcome)``.
     """
-    obs, reward, terminated, truncated, info = env.step(action)
-    following = obs
-    if terminated or truncated:
+    step = step_env(env, None, action)  # the observation stays with the trainer
+    following = step.next_obs
+    if step.outcome is not None:
         following, _ = env.reset()
-    cell = tuple(int(x) for x in info["cell"])
-    fault = info.get("truncation_reason")
-    return obs, float(reward), bool(terminated), bool(truncated), cell, following, fault
+    return (step.next_obs, step.reward, step.terminated, step.truncated, step.cell, following,
+            step.outcome)  # fmt: skip
 
 
 def _worker(pipe: mp.connection.Connection, factory: EnvFactory) -> None:
@@ -256,10 +263,10 @@ class EnvPool:
 
     def _move(self, i: int, result: tuple) -> Move:
         self._busy.discard(i)
-        next_obs, reward, terminated, truncated, cell, following, fault = result
+        next_obs, reward, terminated, truncated, cell, following, outcome = result
         obs, next_obs = np.asarray(self._obs[i], np.float32), np.asarray(next_obs, np.float32)
         return Move(i, obs, self._actions[i], reward, next_obs, terminated, truncated, cell,
-                    following, fault)  # fmt: skip
+                    following, outcome)  # fmt: skip
 
     def drain(self) -> None:
         """Wait for every move in flight and drop it (in process, none has started)."""

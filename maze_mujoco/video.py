@@ -10,9 +10,8 @@ action, then its reward and the return once it ends (the last frame of a move sh
 outcome). :class:`Mp4Writer` pipes the frames to the ffmpeg that ``imageio-ffmpeg`` ships:
 H.264, yuv420p, no B-frames, ``+faststart``, which browsers and Rerun's video player play.
 
-``mujoco`` is imported lazily, inside the functions that render: it picks its GL backend when
-first imported and raises on a bad ``MUJOCO_GL``, so this module imports anyway and
-:func:`check_gl` (which probes in a child process) can turn that into advice.
+Renderers are created lazily, at the first frame, in the process that renders;
+:func:`maze_mujoco.gl.check_gl` says beforehand whether this machine can render at all.
 """
 
 from __future__ import annotations
@@ -22,10 +21,9 @@ import functools
 import math
 import os
 import subprocess
-import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -33,14 +31,24 @@ from typing import IO, TYPE_CHECKING
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont, features
 
-from maze_mujoco.layout import ACTION_NAMES, Layout, load_layout
+from maze_mujoco.grid import GridMoves, make_grid_env
+from maze_mujoco.layout import ACTION_NAMES, MAX_EPISODE_MOVES, Layout, load_layout
+from maze_mujoco.rollout import (
+    Actor,
+    Decision,
+    Episode,
+    Listener,
+    Step,
+    epsilon_greedy,
+    run_episode,
+)
+from maze_mujoco.scene import CAMERAS
 
 if TYPE_CHECKING:
     import gymnasium as gym
     import mujoco
 
     from maze_mujoco.env import TreasureMazeEnv
-    from maze_mujoco.grid import GridMoves
 
 DEFAULT_FPS = 25
 """Video frames per second of sim time: half the controller's 50 Hz, every other update."""
@@ -64,58 +72,9 @@ FFMPEG_OUTPUT = (
 )  # fmt: skip
 """The encoder's options: H.264 that plays everywhere."""
 
-GL_HELP = (
-    "MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL={backend!r}): {error}\n"
-    "To render without a display, install EGL and Mesa (Debian/Ubuntu: "
-    "apt-get install libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl, which maze_mujoco picks "
-    "by itself when DISPLAY is unset; or set MUJOCO_GL=osmesa (apt-get install libosmesa6, "
-    "pip install pyopengl) or, with a display, MUJOCO_GL=glfw."
-)
-
-Policy = Callable[[np.ndarray], int]
-"""A normalised observation ``(2,)`` -> a move in ``0..3``."""
-
 
 class VideoError(RuntimeError):
     """Rendering or encoding failed; the message says why."""
-
-
-# --- GL --------------------------------------------------------------------------------------
-
-
-GL_PROBE = """
-import mujoco
-model = mujoco.MjModel.from_xml_string("<mujoco/>")
-with mujoco.Renderer(model, 8, 8) as renderer:
-    renderer.update_scene(mujoco.MjData(model))
-    renderer.render()
-"""
-"""Creates, uses and frees a tiny offscreen renderer: what :func:`check_gl` runs apart."""
-
-GL_PROBE_TIMEOUT = 60.0
-"""Seconds the probe may take (importing mujoco and starting Mesa) before it counts as hung."""
-
-
-def check_gl(timeout: float = GL_PROBE_TIMEOUT) -> str:
-    """Check that MuJoCo can render offscreen here; return MUJOCO_GL or raise RuntimeError.
-
-    The probe runs in a child process: a GL context once made in this process would be
-    inherited, broken, by forked workers (EGL under a forked ``AsyncVectorEnv`` hangs), and a
-    crashing driver takes down only the child.
-    """
-    backend = os.environ.get("MUJOCO_GL", "")
-    try:
-        probe = subprocess.run(
-            [sys.executable, "-c", GL_PROBE], capture_output=True, text=True, timeout=timeout
-        )
-    except subprocess.TimeoutExpired:
-        error = f"creating a renderer did not finish in {timeout:g} s"
-    else:
-        if probe.returncode == 0:
-            return backend or "default"
-        lines = probe.stderr.strip().splitlines()
-        error = lines[-1] if lines else f"the probe died with exit status {probe.returncode}"
-    raise RuntimeError(GL_HELP.format(backend=backend, error=error))
 
 
 # --- pure pieces -----------------------------------------------------------------------------
@@ -128,8 +87,6 @@ def control_rate(env: GridMoves) -> float:
 
 def check_camera(camera: str) -> None:
     """Raise ValueError unless ``camera`` names one of the scene's cameras."""
-    from maze_mujoco.scene import CAMERAS
-
     if camera not in CAMERAS:
         raise ValueError(f"camera must be one of {', '.join(CAMERAS)}, got {camera!r}")
 
@@ -391,7 +348,7 @@ class EpisodeStats:
     sim_seconds: float
     frames: int
     outcome: str
-    """treasure, trap, tipped over, or move limit."""
+    """How it ended: one of :data:`maze_mujoco.rollout.OUTCOMES`."""
 
 
 @dataclass(frozen=True)
@@ -417,8 +374,6 @@ class VideoStats:
 
 def grid_moves(env: gym.Env) -> GridMoves:
     """The :class:`GridMoves` wrapper inside ``env`` (e.g. under ``gym.make``'s wrappers)."""
-    from maze_mujoco.grid import GridMoves
-
     inner: gym.Env | None = env
     while inner is not None:
         if isinstance(inner, GridMoves):
@@ -429,56 +384,59 @@ def grid_moves(env: gym.Env) -> GridMoves:
     )
 
 
-def record_episode(
-    env: gym.Env,
-    recorder: FrameRecorder,
-    policy: Policy | None,
-    rng: np.random.Generator,
-    *,
-    max_moves: int,
-    seed: int | None = None,
-    options: dict | None = None,
-    episode: int = 1,
-    episodes: int = 1,
-) -> EpisodeStats:
-    """Run one episode of ``policy`` (random moves from ``rng`` if None) on ``env``, recording."""
-    grid = grid_moves(env)
-    obs, _ = env.reset(seed=seed, options=options)
-    t0, frames0 = grid.base.data.time, recorder.writer.frames
-    ret, moves, outcome = 0.0, 0, "move limit"
-    recorder.set_caption(caption_text(0, None, None, ret, episode, episodes))
-    recorder.start(grid.base)
-    grid.listeners.append(recorder)
-    try:
-        while moves < max_moves:
-            action = int(policy(obs)) if policy is not None else int(rng.integers(4))
-            moves += 1
-            recorder.set_caption(caption_text(moves, action, None, ret, episode, episodes))
-            obs, reward, terminated, truncated, info = env.step(action)
-            ret += float(reward)
-            done = caption_text(moves, action, float(reward), ret, episode, episodes)
-            recorder.set_caption(done, last_frame=True)
-            if terminated:
-                outcome = "treasure" if info["reward_treasure"] else "trap"
-                break
-            if truncated:
-                outcome = "tipped over" if not info.get("upright", True) else "move limit"
-                break
-    finally:
-        grid.listeners.remove(recorder)
-    recorder.finish()
-    return EpisodeStats(
-        moves=moves,
-        episode_return=ret,
-        sim_seconds=grid.base.data.time - t0,
-        frames=recorder.writer.frames - frames0,
-        outcome=outcome,
-    )
+class VideoListener(Listener):
+    """Films an episode of :func:`~maze_mujoco.rollout.run_episode` with a FrameRecorder.
+
+    It hangs the recorder on the grid wrapper's controller updates for the episode and keeps
+    the caption in step with the moves; :attr:`stats` holds what the episode left on film.
+    """
+
+    def __init__(self, recorder: FrameRecorder, episode: int = 1, episodes: int = 1):
+        self.recorder, self.episode, self.episodes = recorder, episode, episodes
+        self.stats: EpisodeStats | None = None
+        self._grid: GridMoves | None = None
+        self._t0 = 0.0
+        self._frames0 = 0
+        self._ret = 0.0
+
+    def _caption(self, move: int, action: int | None, reward: float | None) -> str:
+        return caption_text(move, action, reward, self._ret, self.episode, self.episodes)
+
+    def on_reset(self, env: gym.Env, obs: np.ndarray, info: dict) -> None:
+        grid = self._grid = grid_moves(env)
+        self._t0, self._frames0, self._ret = grid.base.data.time, self.recorder.writer.frames, 0.0
+        self.recorder.set_caption(self._caption(0, None, None))
+        self.recorder.start(grid.base)
+        grid.listeners.append(self.recorder)
+
+    def on_decision(self, env: gym.Env, move: int, decision: Decision) -> None:
+        self.recorder.set_caption(self._caption(move, decision.action, None))
+
+    def on_step(self, env: gym.Env, move: int, step: Step, episode: Episode) -> None:
+        self._ret = episode.ret
+        self.recorder.set_caption(self._caption(move, step.action, step.reward), last_frame=True)
+
+    def on_end(self, env: gym.Env, episode: Episode) -> None:
+        grid = self._grid
+        if grid is None:
+            return
+        if self.recorder in grid.listeners:
+            grid.listeners.remove(self.recorder)
+        if episode.outcome is None:  # cut off by an exception: the video is aborted anyway
+            return
+        self.recorder.finish()
+        self.stats = EpisodeStats(
+            moves=episode.moves,
+            episode_return=episode.ret,
+            sim_seconds=grid.base.data.time - self._t0,
+            frames=self.recorder.writer.frames - self._frames0,
+            outcome=episode.outcome,
+        )
 
 
 def write_episode_video(
     env_or_layout: gym.Env | Layout | str,
-    policy: Policy | None,
+    actor: Actor | None,
     path: str | os.PathLike,
     *,
     camera: str = "top",
@@ -486,18 +444,17 @@ def write_episode_video(
     height: int = DEFAULT_HEIGHT,
     fps: int = DEFAULT_FPS,
     seed: int | None = 0,
-    max_moves: int = 100,
+    max_moves: int = MAX_EPISODE_MOVES,
     episodes: int = 1,
     caption: bool = True,
     options: dict | None = None,
 ) -> VideoStats:
-    """Render ``episodes`` episodes of ``policy`` (None: random moves) into one mp4 at ``path``.
+    """Render ``episodes`` episodes of ``actor`` (None: random moves) into one mp4 at ``path``.
 
+    ``actor`` maps an observation to a move (or a :class:`~maze_mujoco.rollout.Decision`).
     ``env_or_layout`` is a grid env (``TreasureMazeGrid-v0``, wrapped or not; left open) or a
-    layout to build one for (closed here). ``seed`` seeds the first reset and the random policy.
+    layout to build one for (closed here). ``seed`` seeds the first reset and the random moves.
     """
-    from maze_mujoco.grid import make_grid_env
-
     if episodes < 1 or max_moves < 1:
         raise ValueError(f"episodes and max_moves must be at least 1, got {episodes}, {max_moves}")
     check_camera(camera)
@@ -508,17 +465,17 @@ def write_episode_video(
     try:
         check_fps(fps, control_rate(grid_moves(env)))
         rng = np.random.default_rng(seed)
+        actor = actor if actor is not None else epsilon_greedy(None, 1.0, rng)
         results = []
         with Mp4Writer(path, width, height, fps) as writer:
             recorder = FrameRecorder(writer, camera, caption)
             try:
                 for i in range(episodes):
-                    stats = record_episode(
-                        env, recorder, policy, rng, max_moves=max_moves,
-                        seed=seed if i == 0 else None, options=options,
-                        episode=i + 1, episodes=episodes,
-                    )  # fmt: skip
-                    results.append(stats)
+                    film = VideoListener(recorder, i + 1, episodes)
+                    run_episode(env, actor, max_moves=max_moves, seed=seed if i == 0 else None,
+                                options=options, listeners=[film])  # fmt: skip
+                    assert film.stats is not None
+                    results.append(film.stats)
             finally:
                 recorder.close()
     finally:
@@ -560,92 +517,3 @@ def frame_types(path: str | os.PathLike) -> str:
     return "".join(
         line.split(" type:")[1][0] for line in out.stderr.splitlines() if " type:" in line
     )
-
-
-# --- command line ----------------------------------------------------------------------------
-
-
-@dataclass
-class RenderConfig:
-    """Render episodes of a checkpoint's greedy policy (or of random moves) to an mp4 video."""
-
-    output: str = field(default="episode.mp4", metadata={"cli": False})
-    """The mp4 file to write."""
-    camera: str = field(default="top", metadata={"choices": ("top", "follow")})
-    """Camera: top (the whole maze from above) or follow (behind the robot)."""
-    episodes: int = 1
-    """Episodes to render, one after the other in the same video."""
-    width: int = DEFAULT_WIDTH
-    """Frame width in pixels (even)."""
-    height: int = DEFAULT_HEIGHT
-    """Frame height in pixels (even)."""
-    fps: int = DEFAULT_FPS
-    """Frames per second of sim time; must divide the controller's 50 Hz (25 or 50)."""
-    seed: int = 0
-    """Seed of the first reset and of the random policy."""
-    max_moves: int | None = None
-    """Moves before an episode is cut off (default: the checkpoint's episode limit, or 100)."""
-    layout: str | None = None
-    """Maze for the random policy: a layout name, text map or file (default: seed). A
-    checkpoint drives the maze it was trained on."""
-    caption: bool = True
-    """Draw the move, action, reward and return on the frames."""
-
-
-def main(argv: list[str] | None = None, prog: str | None = None) -> int:
-    """``maze-mujoco render [CHECKPOINT] -o episode.mp4``: write episodes as a video."""
-    from maze_mujoco.cli import (
-        ArgumentParser,
-        add_config_arguments,
-        check_output_file,
-        config_from_args,
-    )
-
-    prog = prog or "maze-mujoco render"
-    parser = ArgumentParser(prog=prog, description=RenderConfig.__doc__)
-    parser.add_argument(
-        "checkpoint", nargs="?", default=None,
-        help="a checkpoint.pt file or a run folder holding one (default: random moves)",
-    )  # fmt: skip
-    parser.add_argument(
-        "-o", "--output", default="episode.mp4", help="the mp4 file to write (default: episode.mp4)"
-    )
-    add_config_arguments(parser, RenderConfig)
-    ns = parser.parse_args(argv)
-    cfg = config_from_args(RenderConfig, ns)
-    try:
-        check_output_file(cfg.output)
-        check_gl()
-        policy: Policy | None = None
-        max_moves = 100 if cfg.max_moves is None else cfg.max_moves
-        if ns.checkpoint is not None:
-            if cfg.layout is not None:
-                raise ValueError("--layout is for random moves; a checkpoint drives its own maze")
-            from maze_mujoco.train import load_policy
-
-            trained = load_policy(ns.checkpoint)
-            layout, policy = trained.layout, trained.action
-            if cfg.max_moves is None:
-                max_moves = trained.config.max_episode_moves
-        else:
-            layout = load_layout(cfg.layout or "seed")
-        stats = write_episode_video(
-            layout, policy, cfg.output, camera=cfg.camera, width=cfg.width, height=cfg.height,
-            fps=cfg.fps, seed=cfg.seed, max_moves=max_moves, episodes=cfg.episodes,
-            caption=cfg.caption,
-        )  # fmt: skip
-    except (ValueError, RuntimeError, OSError) as err:
-        print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
-        return 2
-    who = "random moves" if policy is None else f"checkpoint {ns.checkpoint}"
-    print(
-        f"wrote {stats.path}: {stats.frames} frames, {stats.width}x{stats.height} at {stats.fps} "
-        f"fps, {stats.sim_seconds:.2f} s of sim time, {who} on {layout.name!r} "
-        f"({stats.wall_seconds:.1f} s to render)"
-    )
-    for i, ep in enumerate(stats.episodes, 1):
-        print(
-            f"  episode {i}: {ep.outcome} after {ep.moves} moves, "
-            f"return {ep.episode_return:+.1f}, {ep.sim_seconds:.2f} s"
-        )
-    return 0

@@ -5,8 +5,13 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import pytest  # noqa: E402
+import torch  # noqa: E402
 
 from maze_mujoco.layout import LAYOUTS  # noqa: E402
+
+# The trainer sets its threads from its config (one by default); agents made directly in tests
+# would otherwise take every core, and a network this small is many times slower that way.
+torch.set_num_threads(1)
 
 PHYSICAL_LAYOUTS = ["seed", "walls"]
 

@@ -6,20 +6,28 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from gymnasium import spaces
 from hypothesis import given
 from hypothesis import strategies as st
 
 from maze_mujoco.agent import (
-    Adam,
     AgentConfig,
     DQNAgent,
-    QNetwork,
     ReplayBuffer,
     epsilon_at,
     should_sync_target,
     td_loss,
     td_target,
 )
+from maze_mujoco.networks import build_network, cnn_layers, network_spec
+
+GRID_OBS = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+"""The tutorial's normalised (row, col)."""
+MOVES = spaces.Discrete(4)
+
+
+def agent_for(cfg: AgentConfig, seed: int = 0, obs_space: spaces.Box = GRID_OBS) -> DQNAgent:
+    return DQNAgent(cfg, obs_space, MOVES, seed=seed)
 
 
 def test_td_target_bootstraps_unless_terminated():
@@ -60,7 +68,7 @@ def test_target_sync_cadence_is_not_every_step():
 
 def test_agent_syncs_target_only_on_its_cadence():
     cfg = AgentConfig(learning_starts=1, batch_size=4, target_sync_every=10, lr=1e-2)
-    agent = DQNAgent(cfg, seed=0)
+    agent = agent_for(cfg)
     rng = np.random.default_rng(1)
 
     def same() -> bool:
@@ -77,7 +85,7 @@ def test_agent_syncs_target_only_on_its_cadence():
 
 
 def test_replay_buffer_wraps_around():
-    buf = ReplayBuffer(capacity=3, obs_dim=2)
+    buf = ReplayBuffer(capacity=3, obs_shape=(2,))
     for i in range(5):
         buf.add(np.full(2, i), i % 4, float(i), np.full(2, i + 1), i == 4)
     assert len(buf) == 3 and buf.pos == 2
@@ -112,37 +120,43 @@ def test_replay_buffer_state_round_trip():
         ReplayBuffer(capacity=5).load_state_dict(buf.state_dict())
 
 
-def test_q_network_forward_is_its_layers():
-    net = QNetwork(2, 4, 16)
-    x = torch.randn(5, 2)
-    assert torch.equal(net(x), net.layers(x))
-
-
-def test_hand_backprop_is_autograds():
-    """``QNetwork.gradients`` gives what autograd gives, for every parameter."""
-    torch.manual_seed(1)
-    net = QNetwork(2, 4, 32)
-    x, grad_out = torch.randn(16, 2), torch.randn(16, 4)
-    with torch.no_grad():
-        xs = net.activations(x)
-        ours = net.gradients(xs, grad_out)
-    assert torch.equal(xs[-1], net(x))
-    theirs = torch.autograd.grad((net(x) * grad_out).sum(), list(net.parameters()))
-    assert len(ours) == len(theirs)
-    for a, b in zip(ours, theirs, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
-
-
 @pytest.mark.parametrize(("kind", "reference"), [("mse", F.mse_loss), ("huber", F.smooth_l1_loss)])
-def test_td_loss_and_its_gradient(kind, reference):
-    error = torch.tensor([-3.0, -1.0, -0.4, 0.0, 0.2, 1.0, 2.5], requires_grad=True)
-    theirs = reference(error, torch.zeros_like(error))
-    (grad,) = torch.autograd.grad(theirs, error)
-    loss, ours = td_loss(error.detach(), kind)
-    torch.testing.assert_close(loss, theirs.detach())
-    torch.testing.assert_close(ours, grad)
+def test_td_loss_is_torchs(kind, reference):
+    q = torch.tensor([-3.0, -1.0, -0.4, 0.0, 0.2, 1.0, 2.5])
+    target = torch.zeros_like(q)
+    torch.testing.assert_close(td_loss(q, target, kind), reference(q, target))
     with pytest.raises(ValueError, match="loss must be one of"):
-        td_loss(error.detach(), "l1")
+        td_loss(q, target, "l1")
+
+
+def test_the_network_follows_the_observation_space():
+    vector = network_spec(GRID_OBS, MOVES)
+    assert vector == {"kind": "mlp", "obs_shape": [2], "n_actions": 4, "hidden_size": 128}
+    one_hot = network_spec(spaces.Box(0, 1, (25,), np.float32), MOVES, hidden_size=16)
+    assert build_network(one_hot)(torch.zeros(7, 25)).shape == (7, 4)
+    grid = network_spec(spaces.Box(0, 1, (5, 9, 9), np.float32), MOVES)
+    assert grid["kind"] == "cnn"
+    net = build_network(grid)
+    assert net(torch.zeros(5, 9, 9)).shape == (4,) and net(torch.zeros(3, 5, 9, 9)).shape == (3, 4)
+    convs = [m for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == cnn_layers(9, 9) and 1 + 2 * len(convs) >= 9  # sees the whole grid
+    flat = network_spec(spaces.Box(0, 1, (3, 4), np.float32), MOVES)
+    assert flat["kind"] == "mlp" and build_network(flat)(torch.zeros(2, 3, 4)).shape == (2, 4)
+    for bad in (spaces.Discrete(5), spaces.Box(0, 1, (2,), np.float32)):
+        with pytest.raises(ValueError, match="needs a"):
+            network_spec(bad, bad)
+    with pytest.raises(ValueError, match="cnn network needs"):
+        network_spec(GRID_OBS, MOVES, kind="cnn")
+
+
+def test_the_agent_and_replay_take_their_shapes_from_the_spaces():
+    space = spaces.Box(0, 1, (5, 7, 7), np.float32)
+    agent = agent_for(AgentConfig(learning_starts=2, batch_size=2, buffer_size=10), obs_space=space)
+    assert agent.buffer.obs.shape == (10, 5, 7, 7) and agent.spec["kind"] == "cnn"
+    obs = space.sample()
+    for _ in range(3):
+        agent.observe(obs, 1, -0.1, obs, False)
+    assert agent.train_steps > 0 and agent.q_values(obs).shape == (4,)
 
 
 def test_replay_batches_at_once_are_the_same_draws():
@@ -159,7 +173,7 @@ def test_replay_batches_at_once_are_the_same_draws():
 
 
 def reference_step(online, target, optimizer, batch, cfg: AgentConfig) -> None:
-    """The textbook DQN step: autograd through the modules and ``torch.optim.Adam``."""
+    """The textbook DQN step, one batch at a time: autograd and ``torch.optim.Adam``."""
     obs, action, reward, next_obs, terminated = batch
     q = online(obs).gather(1, action.unsqueeze(1)).squeeze(1)
     with torch.no_grad():
@@ -178,15 +192,15 @@ def reference_step(online, target, optimizer, batch, cfg: AgentConfig) -> None:
 @pytest.mark.parametrize("double", [False, True])
 @pytest.mark.parametrize("loss", ["mse", "huber"])
 def test_learn_is_the_textbook_dqn_step(double, loss):
-    """``DQNAgent.learn`` (batches at once, hand backprop, fused Adam) against autograd and
-    ``torch.optim.Adam`` on the same replay batches: the same weights, move after move."""
+    """``DQNAgent.learn`` (a move's batches drawn at once, one target pass) against the textbook
+    step on the same replay batches, one by one: the same weights, move after move."""
     cfg = AgentConfig(lr=3e-3, batch_size=16, double_dqn=double, loss=loss, hidden_size=32)
-    agent = DQNAgent(cfg, seed=4)
+    agent = agent_for(cfg, seed=4)
     rng = np.random.default_rng(0)
     for _ in range(60):
         agent.buffer.add(rng.random(2), int(rng.integers(4)), float(rng.normal(0, 5)),
                          rng.random(2), bool(rng.random() < 0.3))  # fmt: skip
-    online, target = QNetwork(2, 4, 32), QNetwork(2, 4, 32)
+    online, target = build_network(agent.spec), build_network(agent.spec)
     online.load_state_dict(agent.online.state_dict())
     target.load_state_dict(agent.target.state_dict())
     optimizer = torch.optim.Adam(online.parameters(), lr=cfg.lr, fused=True)
@@ -203,52 +217,20 @@ def test_learn_is_the_textbook_dqn_step(double, loss):
 
 
 def test_between_steps_runs_between_gradient_steps():
-    agent = DQNAgent(AgentConfig(learning_starts=1, gradient_steps=4, batch_size=4), seed=0)
+    agent = agent_for(AgentConfig(learning_starts=1, gradient_steps=4, batch_size=4))
     calls: list[int] = []
     agent.observe(np.zeros(2), 1, -0.1, np.ones(2), False, lambda: calls.append(agent.train_steps))
     assert calls == [1, 2, 3] and agent.train_steps == 4
 
 
-def test_adam_is_torchs_fused_adam_bit_for_bit():
-    """Same weights and moments as ``torch.optim.Adam(fused=True)`` after many steps."""
-    torch.manual_seed(0)
-    ours, theirs = QNetwork(2, 4, 16), QNetwork(2, 4, 16)
-    theirs.load_state_dict(ours.state_dict())
-    adam = Adam(list(ours.parameters()), lr=3e-3)
-    reference = torch.optim.Adam(theirs.parameters(), lr=3e-3, fused=True)
-    for _ in range(25):
-        x = torch.randn(8, 2)
-        loss = ours(x).pow(2).mean()
-        adam.step(list(torch.autograd.grad(loss, list(ours.parameters()))))
-        reference.zero_grad()
-        theirs(x).pow(2).mean().backward()
-        reference.step()
-    for i, (p, q) in enumerate(zip(ours.parameters(), theirs.parameters(), strict=True)):
-        assert torch.equal(p, q)
-        assert torch.equal(adam.exp_avg_sq[i], reference.state[q]["exp_avg_sq"])
-
-
-def test_adam_state_round_trip_and_mismatch():
-    net = QNetwork(2, 4, 8)
-    adam = Adam(list(net.parameters()), lr=1e-3)
-    adam.step([torch.ones_like(p) for p in net.parameters()])
-    other = Adam(list(QNetwork(2, 4, 8).parameters()), lr=1e-3)
-    other.load_state_dict(adam.state_dict())
-    for name in ("exp_avg", "exp_avg_sq", "step"):
-        for a, b in zip(adam.state_dict()[name], other.state_dict()[name], strict=True):
-            assert torch.equal(a, b)
-    with pytest.raises(ValueError, match="does not fit"):
-        Adam(list(QNetwork(2, 4, 16).parameters()), lr=1e-3).load_state_dict(adam.state_dict())
-
-
 def test_same_seed_same_network_and_no_global_rng_use():
     torch.manual_seed(123)
     before = torch.random.get_rng_state()
-    a, b = DQNAgent(AgentConfig(), seed=7), DQNAgent(AgentConfig(), seed=7)
+    a, b = agent_for(AgentConfig(), seed=7), agent_for(AgentConfig(), seed=7)
     assert torch.equal(torch.random.get_rng_state(), before)
     for k, v in a.online.state_dict().items():
         assert torch.equal(v, b.online.state_dict()[k])
-    c = DQNAgent(AgentConfig(), seed=8)
+    c = agent_for(AgentConfig(), seed=8)
     assert not torch.equal(a.online.layers[0].weight, c.online.layers[0].weight)
 
 
@@ -256,7 +238,7 @@ def test_same_seed_same_network_and_no_global_rng_use():
 def test_agent_learns_a_one_step_value(double):
     """A terminal +10 transition: Q(s, a) must approach 10 for that action."""
     cfg = AgentConfig(learning_starts=1, batch_size=8, lr=1e-2, double_dqn=double)
-    agent = DQNAgent(cfg, seed=0)
+    agent = agent_for(cfg)
     obs = np.array([0.25, 0.75], dtype=np.float32)
     for _ in range(300):
         agent.observe(obs, 2, 10.0, np.array([1.0, 1.0]), True)
@@ -265,13 +247,13 @@ def test_agent_learns_a_one_step_value(double):
 
 
 def test_exploration_respects_epsilon():
-    agent = DQNAgent(AgentConfig(epsilon_start=1.0), seed=0)
+    agent = agent_for(AgentConfig(epsilon_start=1.0))
     actions = {agent.act(np.zeros(2, dtype=np.float32)) for _ in range(200)}
     assert actions == {0, 1, 2, 3}
-    greedy = DQNAgent(AgentConfig(epsilon_start=0.0, epsilon_end=0.0), seed=0)
+    greedy = agent_for(AgentConfig(epsilon_start=0.0, epsilon_end=0.0))
     assert len({greedy.act(np.zeros(2, dtype=np.float32)) for _ in range(50)}) == 1
 
 
 def test_bad_loss_is_rejected():
     with pytest.raises(ValueError, match="loss must be one of"):
-        DQNAgent(AgentConfig(loss="l1"))
+        agent_for(AgentConfig(loss="l1"))

@@ -42,7 +42,7 @@ def test_robot_pushed_over_is_detected():
     env.reset(seed=0, options={"start_cell": (4, 0)})
 
     def push(base):  # a 0.15 s roll torque: enough to lay the robot on its side
-        base.data.xfrc_applied[base._body, 3] = 3.0 if 0.1 < base.data.time < 0.25 else 0.0
+        base.data.xfrc_applied[base.body, 3] = 3.0 if 0.1 < base.data.time < 0.25 else 0.0
 
     env.listeners.append(push)
     _, _, terminated, truncated, info = env.step(1)

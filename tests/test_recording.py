@@ -16,6 +16,7 @@ from rerun.chunk import RrdReader
 
 import maze_mujoco  # noqa: F401  (registers the envs)
 from maze_mujoco import recording
+from maze_mujoco.cli.record import main as record_main
 from maze_mujoco.env import yaw_from_quat
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import ACTION_DELTAS, CELL_SIZE, Layout, load_layout
@@ -26,12 +27,12 @@ from maze_mujoco.recording import (
     TRAIN_METRICS,
     flat_values,
     moves_per_second,
-    read_episode_log,
     record_episodes,
     record_training,
     value_colors,
     xyzw,
 )
+from maze_mujoco.runs import read_episode_log
 from maze_mujoco.scene import wall_boxes
 
 SEED, EPISODES, EPSILON, MAX_MOVES = 3, 2, 0.4, 12
@@ -414,7 +415,7 @@ def test_training_recorder_discards_the_file_on_error(tmp_path):
 
 def test_record_command_writes_a_file_without_a_checkpoint(tmp_path, capsys):
     out = tmp_path / "rollout.rrd"
-    code = recording.main(
+    code = record_main(
         ["-o", str(out), "--layout", "tiny", "--episodes", "2", "--max-moves", "3"],
         prog="maze-mujoco record",
     )
@@ -424,10 +425,10 @@ def test_record_command_writes_a_file_without_a_checkpoint(tmp_path, capsys):
 
 
 def test_record_command_reports_bad_input(tmp_path, capsys):
-    assert recording.main(["-o", str(tmp_path / "no" / "x.rrd")], prog="rec") == 2
+    assert record_main(["-o", str(tmp_path / "no" / "x.rrd")], prog="rec") == 2
     assert "not a folder" in capsys.readouterr().err
     assert (
-        recording.main([str(tmp_path / "missing.pt"), "-o", str(tmp_path / "x.rrd")], prog="rec")
+        record_main([str(tmp_path / "missing.pt"), "-o", str(tmp_path / "x.rrd")], prog="rec")
         == 2
     )
     assert "no checkpoint" in capsys.readouterr().err

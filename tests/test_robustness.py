@@ -17,11 +17,13 @@ import pytest
 import torch
 
 from maze_mujoco import cli
-from maze_mujoco import train as train_module
 from maze_mujoco.atomic import atomic_write, atomic_write_text, temp_path
 from maze_mujoco.checkpoint import CheckpointError, load_checkpoint
+from maze_mujoco.cli import train as train_cli
+from maze_mujoco.cli.train import main
+from maze_mujoco.config import preset_config
 from maze_mujoco.grid import GridMoves
-from maze_mujoco.train import main, preset_config, train
+from maze_mujoco.trainer import train
 from maze_mujoco.vector import EnvPool
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -117,7 +119,7 @@ def test_train_rejects_bad_input_before_training(case, run_dir, tmp_path, capsys
     def no_training(run):
         raise AssertionError("training started")
 
-    monkeypatch.setattr(train_module, "train_run", no_training)
+    monkeypatch.setattr(train_cli, "train_run", no_training)
     out = [] if "--out" in args or "--resume" in args else ["--out", str(tmp_path / "new")]
     rc, err = call(main, ["--env", "ideal", *out, *args, *QUIET], capsys)
     assert_one_line_error(rc, err, message)
@@ -402,7 +404,7 @@ def save(obj, f):  # the third save writes half its bytes, then the process is k
         os.kill(os.getpid(), signal.SIGKILL)
     real(obj, f)
 torch.save = save
-from maze_mujoco.train import main
+from maze_mujoco.cli.train import main
 sys.exit(main(sys.argv[1:]))
 """
 
@@ -470,7 +472,7 @@ def test_no_fault_crashes_a_training_run(monkeypatch):
             if kind == "diverge" and len(fired) == 3:
                 base.data.qvel[:] = 1e12
             elif kind == "push":
-                base.data.xfrc_applied[base._body, 3] = 3.0
+                base.data.xfrc_applied[base.body, 3] = 3.0
 
         if kind is not None:
             self.listeners.append(fault)

@@ -13,19 +13,13 @@ import torch
 
 from maze_mujoco import agent as agent_module
 from maze_mujoco.checkpoint import CheckpointError, load_checkpoint
+from maze_mujoco.cli.evaluate import main as evaluate_main
+from maze_mujoco.cli.train import main
+from maze_mujoco.config import PRESETS, TrainConfig, preset_config
+from maze_mujoco.evaluation import grid_path, predicts_optimal, progress_word
 from maze_mujoco.layout import load_layout
-from maze_mujoco.train import (
-    PRESETS,
-    TrainConfig,
-    evaluate_main,
-    grid_path,
-    load_policy,
-    main,
-    predicts_optimal,
-    preset_config,
-    progress_word,
-    train,
-)
+from maze_mujoco.policy import load_policy
+from maze_mujoco.trainer import train
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_FILES = {"checkpoint.pt", "config.json", "metrics.json", "episodes.csv"}

@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from maze_mujoco import train as train_module
+from maze_mujoco import trainer as train_module
+from maze_mujoco.config import preset_config
+from maze_mujoco.envs import ENV_IDS
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
-from maze_mujoco.train import ENV_IDS, preset_config, start_run, train, train_run
+from maze_mujoco.trainer import start_run, train, train_run
 from maze_mujoco.vector import (
     WORKER_NICE,
     Collector,
@@ -53,8 +55,8 @@ def test_an_ended_episode_keeps_its_last_observation():
     """The move that ends an episode stores its own last obs, and the env goes on from a reset."""
     env = make_grid_env("seed")
     env.reset(seed=0, options={"start_cell": (4, 3)})
-    next_obs, reward, terminated, truncated, cell, following, fault = step_and_continue(env, 1)
-    assert (reward, terminated, truncated, cell, fault) == (10.0, True, False, (4, 4), None)
+    next_obs, reward, terminated, truncated, cell, following, outcome = step_and_continue(env, 1)
+    assert (reward, terminated, truncated, cell, outcome) == (10.0, True, False, (4, 4), "treasure")
     assert np.array_equal(next_obs, [1.0, 1.0])  # the treasure, not the new start
     assert np.array_equal(following, [0.0, 0.0])  # the env was reset to S
     next_obs, _, terminated, _, cell, following, _ = step_and_continue(env, 1)

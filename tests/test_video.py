@@ -17,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from maze_mujoco.cli.render import main
+from maze_mujoco.gl import check_gl
 from maze_mujoco.layout import ACTION_NAMES, Layout, load_layout
 from maze_mujoco.video import (
     DEFAULT_FPS,
@@ -26,13 +28,11 @@ from maze_mujoco.video import (
     caption_mask,
     caption_text,
     check_fps,
-    check_gl,
     check_video_size,
     episode_frames,
     frame_types,
     frames_due,
     grid_moves,
-    main,
     read_video,
     write_episode_video,
 )
@@ -328,7 +328,7 @@ def test_render_command_refuses_bad_input(tmp_path, capsys):
 
 
 def test_render_command_with_a_checkpoint(tmp_path, capsys):
-    from maze_mujoco.train import main as train_main
+    from maze_mujoco.cli.train import main as train_main
 
     run = tmp_path / "run"
     train_argv = ["--env", "ideal", "--layout", "tiny", "--max-moves", "300", "--out", str(run),

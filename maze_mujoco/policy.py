@@ -1,0 +1,90 @@
+"""A trained Q-network as a policy: the greedy action table, and loading one from a checkpoint.
+
+:func:`q_table` and :func:`greedy_actions` are the one place where a Q-function is asked about
+every free cell of a maze at once (one batched forward pass): the trainer's solved check, the
+evaluation, the terminal map's arrows and the Rerun policy map all use them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from maze_mujoco.checkpoint import CheckpointError, load_checkpoint, network_spec_of
+from maze_mujoco.config import TrainConfig, config_from_dict
+from maze_mujoco.layout import Cell, Layout, load_layout
+from maze_mujoco.networks import QNetwork, build_network
+from maze_mujoco.rollout import QFunction
+
+Encoder = Callable[[Cell], np.ndarray]
+"""A cell -> the observation an agent sees there."""
+
+
+def q_table(
+    q_fn: QFunction, layout: Layout, encode: Encoder | None = None
+) -> dict[Cell, np.ndarray]:
+    """Q-values of every free cell of ``layout``, from one batched forward pass.
+
+    ``encode`` turns a cell into the observation there (default: the normalised ``(row, col)``).
+    """
+    encode = encode or layout.normalise
+    cells = layout.free_cells
+    q = np.asarray(q_fn(np.stack([encode(c) for c in cells])), dtype=np.float64)
+    return dict(zip(cells, q, strict=True))
+
+
+def greedy_actions(
+    q_fn: QFunction, layout: Layout, encode: Encoder | None = None
+) -> dict[Cell, int]:
+    """The greedy action on every free cell (ties go to the first action, as ``argmax``)."""
+    return {cell: int(np.argmax(q)) for cell, q in q_table(q_fn, layout, encode).items()}
+
+
+@dataclass
+class Policy:
+    """A trained Q-network as a function: observation(s) -> Q-values, with what it knows."""
+
+    network: QNetwork
+    layout: Layout
+    """The maze it was trained on."""
+    config: TrainConfig
+    """How it was trained."""
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.network(torch.as_tensor(np.asarray(obs, dtype=np.float32))).numpy()
+
+    def action(self, obs: np.ndarray) -> int:
+        """The greedy action for ``obs``."""
+        return int(np.argmax(self(obs)))
+
+    def arrows(self) -> dict[Cell, int]:
+        """The greedy action on every free cell, for :func:`~maze_mujoco.layout.text_map`."""
+        return greedy_actions(self, self.layout)
+
+
+def load_error(err: Exception) -> str:
+    """One line for a state dict that does not fit its network: torch's first complaint."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    detail = next((line for line in lines if "size mismatch" in line), lines[-1] if lines else "")
+    return f"the network shape does not match the saved weights ({detail[:240]})"
+
+
+def load_policy(checkpoint: str | os.PathLike) -> Policy:
+    """The greedy policy of a checkpoint file or run folder, with its layout and config."""
+    data = load_checkpoint(checkpoint)
+    cfg = config_from_dict(data["config"])
+    layout = load_layout("\n".join(data["layout"]["grid"]))
+    layout = dataclasses.replace(layout, name=data["layout"].get("name", layout.name))
+    try:
+        network = build_network(network_spec_of(data))
+        network.load_state_dict(data["agent"]["online"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"{checkpoint}: {load_error(err)}") from None
+    network.eval()
+    return Policy(network=network, layout=layout, config=cfg)
