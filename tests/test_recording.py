@@ -428,8 +428,7 @@ def test_record_command_reports_bad_input(tmp_path, capsys):
     assert record_main(["-o", str(tmp_path / "no" / "x.rrd")], prog="rec") == 2
     assert "not a folder" in capsys.readouterr().err
     assert (
-        record_main([str(tmp_path / "missing.pt"), "-o", str(tmp_path / "x.rrd")], prog="rec")
-        == 2
+        record_main([str(tmp_path / "missing.pt"), "-o", str(tmp_path / "x.rrd")], prog="rec") == 2
     )
     assert "no checkpoint" in capsys.readouterr().err
 
@@ -438,3 +437,8 @@ def test_cell_size_matches_the_recorded_tiles(rollout):
     floor = rollout["rows"]["world/maze/floor:static"][0]
     half = floor["Boxes3D:half_sizes"][0]
     assert CELL_SIZE / 2 - 0.02 < half[0] < CELL_SIZE / 2
+
+
+def test_outcomes_use_the_rollout_labels(tmp_path):
+    stats = record_episodes("tiny", None, tmp_path / "t.rrd", seed=1, max_moves=1)
+    assert stats.outcomes == ["timeout"]  # one move cannot reach the treasure: not "tipped over"

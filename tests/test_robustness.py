@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -528,3 +529,67 @@ def test_a_killed_worker_is_a_clear_error_and_the_run_resumes(tmp_path, capsys, 
     assert 100 < saved["agent"]["moves"] < 600
     monkeypatch.setattr(EnvPool, "send", real_send)
     assert main(["--resume", str(out), "--max-moves", "700", *QUIET]) == 0
+
+
+# --- command lines from nested configs ----------------------------------------------------
+
+
+@dataclasses.dataclass
+class Inner:
+    """Physics ranges."""
+
+    low: float = 0.5
+    """Lowest scale."""
+    kind: str | None = dataclasses.field(default=None, metadata={"choices": ("a", "b")})
+    """An optional choice."""
+
+
+@dataclasses.dataclass
+class Outer:
+    """A run."""
+
+    seed: int = 0
+    """The seed."""
+    inner: Inner = dataclasses.field(default_factory=Inner)
+    """The physics."""
+
+
+def test_nested_dataclass_configs_become_dotted_flags(capsys):
+    from maze_mujoco.cli.args import config_from_args, config_parser
+
+    parser = config_parser(Outer, "prog")
+    cfg = config_from_args(Outer, parser.parse_args(["--inner.low", "0.25", "--inner.kind", "b"]))
+    assert cfg == Outer(seed=0, inner=Inner(low=0.25, kind="b"))
+    assert config_from_args(Outer, parser.parse_args([])) == Outer()
+    text = parser.format_help()
+    assert "--inner.low FLOAT" in text and "Lowest scale" in text and "inner: The physics" in text
+    assert "--inner.kind {a,b}" in text and "None" not in text.replace("(default: none)", "")
+    with pytest.raises(SystemExit) as exit_info:
+        parser.parse_args(["--inner.kind", "c"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and len(err.strip().splitlines()) == 1
+    assert err.startswith("prog: error:") and "invalid choice" in err
+
+
+def test_an_optional_choice_reads_as_optional(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["evaluate", "--help"])
+    text = capsys.readouterr().out
+    assert exit_info.value.code == 0
+    assert "--env {physical,ideal}" in text and "{None" not in text
+
+
+def test_a_version_1_checkpoint_loads_as_a_policy_and_refuses_to_resume(run_dir, tmp_path, capsys):
+    from maze_mujoco.policy import load_policy
+
+    data = load_checkpoint(run_dir)
+    old = tmp_path / "old"
+    old.mkdir()
+    net = data["network"]
+    data["version"] = 1
+    data["network"] = {"obs_dim": 2, "n_actions": 4, "hidden_size": net["hidden_size"]}
+    torch.save(data, old / "checkpoint.pt")
+    policy = load_policy(old)
+    assert policy.network.spec["kind"] == "mlp" and policy(np.zeros(2)).shape == (4,)
+    rc, err = call(main, ["--resume", str(old), *QUIET], capsys)
+    assert_one_line_error(rc, err, "cannot resume")

@@ -341,3 +341,11 @@ def test_render_command_with_a_checkpoint(tmp_path, capsys):
     assert len(decode(out)[1]) > 1
     assert main([str(run), "-o", str(out), "--layout", "seed"]) == 2
     assert "drives its own maze" in capsys.readouterr().err
+
+
+def test_a_stuck_robot_is_labelled_stuck_not_a_move_limit(tmp_path):
+    from maze_mujoco.grid import MoveController, make_grid_env
+
+    env = make_grid_env("tiny", controller=MoveController(timeout=0.05))
+    stats = write_episode_video(env, lambda obs: 1, tmp_path / "stuck.mp4", **SMALL)
+    assert [e.outcome for e in stats.episodes] == ["stuck"]

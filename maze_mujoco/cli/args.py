@@ -131,15 +131,16 @@ def _add_field(
     flag = "--" + (prefix + f.name).replace("_", "-")
     dest = prefix + f.name
     default = _default(f)
-    help_text = doc.replace("%", "%%")
     shown = "none" if default is None else default
+    # A docstring that says what its default means keeps its own words.
+    help_text = doc.replace("%", "%%") + ("" if "(default:" in doc else f" (default: {shown})")
     if kind is bool:
         target.add_argument(
             flag,
             dest=dest,
             action=argparse.BooleanOptionalAction,
             default=default,
-            help=f"{help_text} (default: {shown})",
+            help=help_text,
         )
         return
     choices = f.metadata.get("choices")
@@ -152,7 +153,7 @@ def _add_field(
             type=_choice(choices, optional),
             default=default,
             metavar=metavar,
-            help=f"{help_text} (default: {shown})",
+            help=help_text,
         )
         return
     target.add_argument(
@@ -161,7 +162,7 @@ def _add_field(
         type=_none_or(kind) if optional else kind,
         default=default,
         metavar=kind.__name__.upper(),
-        help=f"{help_text} (default: {shown})",
+        help=help_text,
     )
 
 
