@@ -31,6 +31,8 @@ import torch
 from maze_mujoco import atomic
 
 CHECKPOINT_NAME = "checkpoint.pt"
+BEST_NAME = "best.pt"
+"""The weights of a run's best evaluation so far (a checkpoint that holds only the policy)."""
 FORMAT = "maze-mujoco-dqn"
 VERSION = 2
 READABLE_VERSIONS = (1, 2)
@@ -135,6 +137,10 @@ def network_spec_of(data: dict[str, Any]) -> dict[str, Any]:
 
 def check_resumable(data: dict[str, Any], source: str = "checkpoint") -> None:
     """Raise :class:`CheckpointError` unless training can continue from ``data``."""
+    if "optimizer" not in data["agent"]:
+        raise CheckpointError(
+            f"{source} holds only a policy (the best weights); resume from {CHECKPOINT_NAME}"
+        )
     if data.get("version") != VERSION:
         raise CheckpointError(
             f"{source} has checkpoint version {data.get('version')} (an older maze-mujoco): its "

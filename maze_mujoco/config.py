@@ -16,6 +16,7 @@ from maze_mujoco.agent import LOSSES, AgentConfig
 from maze_mujoco.envs import ENV_IDS
 from maze_mujoco.layout import MAX_EPISODE_MOVES
 from maze_mujoco.networks import NETWORKS
+from maze_mujoco.observations import OBSERVATIONS
 
 
 @dataclass
@@ -35,6 +36,9 @@ class TrainConfig(AgentConfig):
     """Env to train on: physical (MuJoCo robot behind grid moves) or ideal (the pure grid)."""
     layout: str = "seed"
     """Maze: a layout name, a text map or the path of a text file."""
+    obs: str = field(default="onehot", metadata={"choices": OBSERVATIONS})
+    """What the agent sees of its cell: onehot (one input per cell), twohot (one per row and
+    one per column) or xy (the tutorial's normalised (row, col))."""
     seed: int = 0
     """Seed for the network weights, exploration, replay sampling and the env."""
     max_moves: int = 30_000
@@ -42,7 +46,8 @@ class TrainConfig(AgentConfig):
     max_episode_moves: int = MAX_EPISODE_MOVES
     """Moves before an episode is truncated (a time-out, bootstrapped, not terminal)."""
     keep_going: bool = False
-    """Keep training to --max-moves after the maze is solved instead of stopping there."""
+    """Keep training to --max-moves after the maze is solved instead of stopping there (the
+    checks go on: metrics.json says whether it stayed solved, best.pt keeps the best weights)."""
     random_start: bool = True
     """Start each training episode on a random free cell (evaluation always starts on S)."""
     eval_episodes: int = 3
@@ -92,7 +97,7 @@ class TrainConfig(AgentConfig):
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     # The tutorial's hyperparameters are AgentConfig's defaults; it always started on S.
-    "seed": {**asdict(AgentConfig()), "random_start": False},
+    "seed": {**asdict(AgentConfig()), "random_start": False, "obs": "xy"},
 }
 """Field overrides per preset, applied to TrainConfig's defaults."""
 
@@ -130,4 +135,5 @@ def config_from_dict(values: dict[str, Any]) -> TrainConfig:
     """A TrainConfig from a saved dict (``config.json``, a checkpoint), ignoring fields this
     version does not know."""
     known = {f.name for f in dataclasses.fields(TrainConfig)}
+    values = {"obs": "xy", **values}  # configs from before the obs option all saw (row, col)
     return TrainConfig(**{k: v for k, v in values.items() if k in known})

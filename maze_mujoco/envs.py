@@ -10,6 +10,7 @@ import gymnasium as gym
 from gymnasium.envs.registration import register
 
 from maze_mujoco.layout import MAX_EPISODE_MOVES, Layout
+from maze_mujoco.observations import check_observation
 
 CONTINUOUS_ID = "maze_mujoco/TreasureMaze-v0"
 CONTINUOUS_MAX_STEPS = 2000
@@ -34,12 +35,16 @@ def register_envs() -> None:
             register(id=env_id, entry_point=entry_point, max_episode_steps=limit)
 
 
-def make_env(kind: str, layout: Layout, max_episode_moves: int = MAX_EPISODE_MOVES) -> gym.Env:
-    """A four-move env of ``kind`` (physical or ideal) on ``layout``; ``ValueError`` if unknown."""
+def make_env(
+    kind: str, layout: Layout, max_episode_moves: int = MAX_EPISODE_MOVES, obs: str = "xy"
+) -> gym.Env:
+    """A four-move env of ``kind`` (physical or ideal) on ``layout`` that shows ``obs`` (see
+    :mod:`maze_mujoco.observations`); ``ValueError`` if either is unknown."""
     if kind not in ENV_IDS:
         raise ValueError(f"env must be one of {', '.join(ENV_IDS)}, got {kind!r}")
+    check_observation(obs)
     register_envs()
     try:
-        return gym.make(ENV_IDS[kind], layout=layout, max_episode_steps=max_episode_moves)
+        return gym.make(ENV_IDS[kind], layout=layout, max_episode_steps=max_episode_moves, obs=obs)
     except ModuleNotFoundError as err:
         raise ValueError(f"the {kind} env is not available ({err}); try --env ideal") from None

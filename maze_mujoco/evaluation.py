@@ -1,11 +1,12 @@
 """Greedy evaluation: episodes of the greedy policy, the solved check, and the summary text.
 
-Solved means optimal: the greedy episode from the start reaches the treasure in the BFS-optimal
-number of moves, on the env being trained on. Checking that on the physical env costs physical
-moves, so :func:`check_solved` first predicts the greedy path on the pure grid model
-(``Layout.move``, one batched forward pass over the free cells, no physics) and runs the real
-greedy episode only when that prediction is optimal and the greedy policy differs from the last
-one that failed.
+Solved means optimal from everywhere: the greedy action on every free cell that can reach the
+treasure lies on a shortest trap-free path (checked on the grid model, one batched forward pass
+over the free cells, no physics: its transitions are the physics', which the tests prove), and
+the real greedy episode from the start, on the env being trained on, reaches the treasure in
+the BFS-optimal number of moves. :class:`SolvedCheck` runs that episode only for a greedy
+policy it has not judged before, so a physical check costs physical moves only when the
+policy changes.
 
 The ``eval`` block of :func:`evaluate` measures the greedy policy from the start on the given
 env, and from every free cell on the ideal grid env (each block names its env): on the
@@ -15,13 +16,14 @@ the grid answers.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from maze_mujoco.layout import Cell, Layout, text_map
-from maze_mujoco.policy import greedy_actions
+from maze_mujoco.policy import Encoder, greedy_actions
 from maze_mujoco.rollout import Episode, QFunction, greedy, run_episode
 
 RETURN_WINDOW = 20
@@ -94,25 +96,51 @@ def evaluate(
     return {"start": start, "all_cells": every}
 
 
-def check_solved(
-    q_fn: QFunction, layout: Layout, eval_env: gym.Env, last_failed: list
-) -> tuple[bool, int]:
-    """Is the greedy policy optimal on ``eval_env``? Returns the verdict and the moves it cost.
+def optimal_share(policy: dict[Cell, int], layout: Layout) -> float:
+    """The share of the cells that can reach the treasure where ``policy`` moves optimally."""
+    cells = layout.solvable_cells
+    return sum(policy[c] in layout.optimal_actions(c) for c in cells) / len(cells)
 
-    The real greedy episode runs only when the grid model predicts an optimal path and the
-    greedy policy differs from the last one that failed there (kept in ``last_failed``).
+
+@dataclass(frozen=True)
+class Check:
+    """One solved check of a greedy policy."""
+
+    share: float
+    """The share of the solvable cells where the greedy move is optimal (grid model)."""
+    solved: bool
+    """Optimal from every cell, and the real greedy episode from S on the env is optimal."""
+
+
+class SolvedCheck:
+    """Judges greedy policies; remembers its verdicts on the episode from S by policy.
+
+    ``encode`` gives the observation of a cell (the env's); ``eval_env`` is the env the real
+    greedy episode from S runs on. ``eval_moves`` counts the moves those episodes cost.
     """
-    policy = greedy_actions(q_fn, layout)
-    if not predicts_optimal(layout, policy):
-        return False, 0
-    key = tuple(policy.values())
-    if last_failed and last_failed[0] == key:
-        return False, 0
-    episode = greedy_episode(eval_env, q_fn)
-    if is_optimal(episode, layout):
-        return True, episode.moves
-    last_failed[:] = [key]
-    return False, episode.moves
+
+    MEMORY = 256
+    """Verdicts kept (a policy flickering between optimal variants is judged once each)."""
+
+    def __init__(self, layout: Layout, eval_env: gym.Env, encode: Encoder):
+        self.layout, self.eval_env, self.encode = layout, eval_env, encode
+        self.verdicts: dict[tuple[int, ...], bool] = {}
+        self.eval_moves = 0
+
+    def __call__(self, q_fn: QFunction) -> Check:
+        """Check the greedy policy of ``q_fn``."""
+        policy = greedy_actions(q_fn, self.layout, self.encode)
+        share = optimal_share(policy, self.layout)
+        if share < 1.0:
+            return Check(share, False)
+        key = tuple(policy.values())
+        if key not in self.verdicts:
+            episode = greedy_episode(self.eval_env, q_fn)
+            self.eval_moves += episode.moves
+            if len(self.verdicts) >= self.MEMORY:
+                self.verdicts.pop(next(iter(self.verdicts)))
+            self.verdicts[key] = is_optimal(episode, self.layout)
+        return Check(share, self.verdicts[key])
 
 
 def progress_word(returns: list[float], solved: bool, window: int = RETURN_WINDOW) -> str:

@@ -101,15 +101,17 @@ def write_episode_outputs(run: Run) -> list[Path]:
     properties = {"config": asdict(cfg)}
     if cfg.video:
         video = write_episode_video(layout, policy.action, run_dir / "episode.mp4",
-                                    seed=cfg.seed, max_moves=cfg.max_episode_moves)  # fmt: skip
+                                    seed=cfg.seed, max_moves=cfg.max_episode_moves,
+                                    obs=cfg.obs)  # fmt: skip
         files.append(video.path)
     if cfg.record:
         stats = record_episodes(layout, policy, run_dir / "episode.rrd", seed=cfg.seed,
-                                max_moves=cfg.max_episode_moves, properties=properties)  # fmt: skip
+                                max_moves=cfg.max_episode_moves, properties=properties,
+                                obs=cfg.obs)  # fmt: skip
         files.append(stats.path)
         episodes = read_episode_log(run_dir / EPISODES_CSV)
         files.append(record_training(run_dir / "training.rrd", episodes, properties=properties,
-                                     layout=layout, q_function=policy))  # fmt: skip
+                                     layout=layout, q_function=policy, obs=cfg.obs))  # fmt: skip
     return files
 
 

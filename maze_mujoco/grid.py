@@ -5,7 +5,8 @@ neighbouring cell (or of the current cell when the move is blocked by the grid's
 ``#`` wall, as the tutorial's grid keeps the robot in place); a closed-loop controller drives the
 wheels there, reversing rather than turning round when the setpoint is behind; the physics runs
 until the robot has arrived and settled, or a timeout; the final pose snaps to the cell under
-the robot. The DQN sees the normalised cell, exactly as in the ideal grid world.
+the robot. The DQN sees the cell (normalised, or another kind from :mod:`maze_mujoco.observations`),
+exactly as in the ideal grid world.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import gymnasium as gym
 from gymnasium import spaces
 
 from maze_mujoco.env import FAULTS, TreasureMazeEnv, yaw_from_quat
-from maze_mujoco.ideal import grid_observation_space
 from maze_mujoco.layout import ACTION_NAMES, Layout, check_action, reward_terms
+from maze_mujoco.observations import CellObservation
 
 
 @dataclass(frozen=True)
@@ -94,13 +95,17 @@ class GridMoves(gym.Wrapper):
     ``truncation_reason`` (its sentence).
     """
 
-    def __init__(self, env: TreasureMazeEnv, controller: MoveController | None = None):
+    def __init__(
+        self, env: TreasureMazeEnv, controller: MoveController | None = None, obs: str = "xy"
+    ):
         super().__init__(env)
         self.base: TreasureMazeEnv = env.unwrapped  # type: ignore[assignment]
         self.layout: Layout = self.base.layout
         self.controller = controller or MoveController()
         self.action_space = spaces.Discrete(4)
-        self.observation_space = grid_observation_space()
+        self.observe = CellObservation(self.layout, obs)
+        """The observation of any cell (see :mod:`maze_mujoco.observations`)."""
+        self.observation_space = self.observe.space
         self.listeners: list[MoveListener] = []
         model = self.base.model
         self._half_track = float(model.body("left_wheel").pos[1])
@@ -113,7 +118,7 @@ class GridMoves(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         _, info = self.env.reset(seed=seed, options=options)
         self.cell = info["cell"]
-        return self.layout.normalise(self.cell), {"cell": self.cell, "pose": self.base.pose()}
+        return self.observe(self.cell), {"cell": self.cell, "pose": self.base.pose()}
 
     def step(self, action):
         action = check_action(action)
@@ -178,7 +183,7 @@ class GridMoves(gym.Wrapper):
                 else FAULTS[fault]
             )
         truncated = fault is not None and not terminated
-        return layout.normalise(cell), sum(terms.values()), terminated, truncated, info
+        return self.observe(cell), sum(terms.values()), terminated, truncated, info
 
     def render(self):
         return self.env.render()
@@ -188,12 +193,12 @@ def make_grid_env(
     layout: str | Layout = "seed",
     render_mode: str | None = None,
     controller: MoveController | None = None,
+    obs: str = "xy",
     **env_kwargs,
 ) -> GridMoves:
     """The ``TreasureMazeGrid-v0`` entry point: the continuous env behind :class:`GridMoves`."""
-    return GridMoves(
-        TreasureMazeEnv(layout=layout, render_mode=render_mode, **env_kwargs), controller
-    )
+    base = TreasureMazeEnv(layout=layout, render_mode=render_mode, **env_kwargs)
+    return GridMoves(base, controller, obs)
 
 
 __all__ = ["GridMoves", "MoveController", "make_grid_env", "wheel_commands"]

@@ -7,7 +7,6 @@ the same spaces, rewards and endings as ``TreasureMazeGrid-v0``.
 from __future__ import annotations
 
 import gymnasium as gym
-import numpy as np
 from gymnasium import spaces
 
 from maze_mujoco.layout import (
@@ -20,23 +19,22 @@ from maze_mujoco.layout import (
     start_cell,
     text_map,
 )
-
-
-def grid_observation_space() -> spaces.Box:
-    """The normalised ``(row, col)`` in ``[0, 1]^2``: the tutorial's state."""
-    return spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+from maze_mujoco.observations import CellObservation
 
 
 class IdealMazeEnv(gym.Env):
     """Four moves on the grid: 0 up, 1 right, 2 down, 3 left; blocked moves stay in place.
 
-    Observation: the normalised ``(row, col)``. Reward: +10 treasure, -10 trap (both end the
-    episode), -0.1 otherwise. ``reset(options={"start_cell": (r, c)})`` starts on any free cell.
+    Observation: the normalised ``(row, col)``, or with ``obs=`` another kind of
+    :mod:`maze_mujoco.observations`. Reward: +10 treasure, -10 trap (both end the episode), -0.1
+    otherwise. ``reset(options={"start_cell": (r, c)})`` starts on any free cell.
     """
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
 
-    def __init__(self, layout: str | Layout = "seed", render_mode: str | None = None):
+    def __init__(
+        self, layout: str | Layout = "seed", render_mode: str | None = None, obs: str = "xy"
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
@@ -44,14 +42,16 @@ class IdealMazeEnv(gym.Env):
             )
         self.layout = load_layout(layout)
         self.render_mode = render_mode
-        self.observation_space = grid_observation_space()
+        self.observe = CellObservation(self.layout, obs)
+        """The observation of any cell (see :mod:`maze_mujoco.observations`)."""
+        self.observation_space = self.observe.space
         self.action_space = spaces.Discrete(4)
         self.cell = self.layout.start
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.cell = start_cell(self.layout, options)
-        return self.layout.normalise(self.cell), {"cell": self.cell}
+        return self.observe(self.cell), {"cell": self.cell}
 
     def step(self, action):
         action = check_action(action)
@@ -59,7 +59,7 @@ class IdealMazeEnv(gym.Env):
         terms = reward_terms(self.layout, self.cell)
         terminated = self.layout.is_terminal(self.cell)
         info = {"cell": self.cell, "action_name": ACTION_NAMES[action], **terms}
-        return self.layout.normalise(self.cell), sum(terms.values()), terminated, False, info
+        return self.observe(self.cell), sum(terms.values()), terminated, False, info
 
     def render(self):
         if self.render_mode == "rgb_array":

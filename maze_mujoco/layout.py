@@ -202,6 +202,10 @@ class Layout:
 
     def distances_to_treasure(self) -> dict[Cell, int]:
         """BFS moves from every cell that can reach the treasure without touching a trap."""
+        return dict(self._distances)
+
+    @cached_property
+    def _distances(self) -> dict[Cell, int]:
         dist = {self.treasure: 0}
         queue = deque([self.treasure])
         while queue:
@@ -217,14 +221,25 @@ class Layout:
     @cached_property
     def optimal_moves(self) -> int:
         """The fewest moves from the start to the treasure (8 on ``seed``)."""
-        return self.distances_to_treasure()[self.start]
+        return self._distances[self.start]
 
     def optimal_actions(self, cell: Cell) -> tuple[int, ...]:
         """All actions that lie on a shortest trap-free path from ``cell`` to the treasure."""
-        dist = self.distances_to_treasure()
-        if cell not in dist or cell == self.treasure:
-            return ()
-        return tuple(a for a in range(4) if dist.get(self.move(cell, a), -1) == dist[cell] - 1)
+        return self._optimal_actions.get(cell, ())
+
+    @cached_property
+    def _optimal_actions(self) -> dict[Cell, tuple[int, ...]]:
+        dist = self._distances
+        return {
+            cell: tuple(a for a in range(4) if dist.get(self.move(cell, a), -1) == d - 1)
+            for cell, d in dist.items()
+            if cell != self.treasure
+        }
+
+    @cached_property
+    def solvable_cells(self) -> tuple[Cell, ...]:
+        """The free cells with a trap-free path to the treasure: where optimal is defined."""
+        return tuple(c for c in self.free_cells if c in self._distances)
 
     def __str__(self) -> str:
         return "\n".join(" ".join(row) for row in self.grid)

@@ -11,36 +11,42 @@ import dataclasses
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from maze_mujoco.checkpoint import CheckpointError, load_checkpoint, network_spec_of
+from maze_mujoco.checkpoint import (
+    BEST_NAME,
+    CHECKPOINT_NAME,
+    CheckpointError,
+    load_checkpoint,
+    network_spec_of,
+)
 from maze_mujoco.config import TrainConfig, config_from_dict
 from maze_mujoco.layout import Cell, Layout, load_layout
 from maze_mujoco.networks import QNetwork, build_network
+from maze_mujoco.observations import CellObservation
 from maze_mujoco.rollout import QFunction
 
 Encoder = Callable[[Cell], np.ndarray]
 """A cell -> the observation an agent sees there."""
 
+WEIGHTS = ("best", "last")
+"""Which weights of a run folder a policy loads: the best evaluation's (``best.pt``, where the
+run has one) or the last state's (``checkpoint.pt``)."""
 
-def q_table(
-    q_fn: QFunction, layout: Layout, encode: Encoder | None = None
-) -> dict[Cell, np.ndarray]:
-    """Q-values of every free cell of ``layout``, from one batched forward pass.
 
-    ``encode`` turns a cell into the observation there (default: the normalised ``(row, col)``).
-    """
-    encode = encode or layout.normalise
+def q_table(q_fn: QFunction, layout: Layout, encode: Encoder) -> dict[Cell, np.ndarray]:
+    """Q-values of every free cell of ``layout``, from one batched forward pass; ``encode``
+    gives the observation of a cell (a :class:`~maze_mujoco.observations.CellObservation`)."""
     cells = layout.free_cells
     q = np.asarray(q_fn(np.stack([encode(c) for c in cells])), dtype=np.float64)
     return dict(zip(cells, q, strict=True))
 
 
-def greedy_actions(
-    q_fn: QFunction, layout: Layout, encode: Encoder | None = None
-) -> dict[Cell, int]:
+def greedy_actions(q_fn: QFunction, layout: Layout, encode: Encoder) -> dict[Cell, int]:
     """The greedy action on every free cell (ties go to the first action, as ``argmax``)."""
     return {cell: int(np.argmax(q)) for cell, q in q_table(q_fn, layout, encode).items()}
 
@@ -54,6 +60,13 @@ class Policy:
     """The maze it was trained on."""
     config: TrainConfig
     """How it was trained."""
+    source: str = ""
+    """The file it was loaded from, if any."""
+
+    @cached_property
+    def observe(self) -> CellObservation:
+        """The observation of any cell, as the policy was trained to see it."""
+        return CellObservation(self.layout, self.config.obs)
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -65,7 +78,7 @@ class Policy:
 
     def arrows(self) -> dict[Cell, int]:
         """The greedy action on every free cell, for :func:`~maze_mujoco.layout.text_map`."""
-        return greedy_actions(self, self.layout)
+        return greedy_actions(self, self.layout, self.observe)
 
 
 def load_error(err: Exception) -> str:
@@ -75,9 +88,23 @@ def load_error(err: Exception) -> str:
     return f"the network shape does not match the saved weights ({detail[:240]})"
 
 
-def load_policy(checkpoint: str | os.PathLike) -> Policy:
-    """The greedy policy of a checkpoint file or run folder, with its layout and config."""
-    data = load_checkpoint(checkpoint)
+def policy_file(path: str | os.PathLike, weights: str = "best") -> Path:
+    """The file a policy loads from ``path``: the file itself, or in a run folder ``best.pt``
+    (for ``weights="best"``, where there is one) or ``checkpoint.pt``."""
+    if weights not in WEIGHTS:
+        raise ValueError(f"weights must be one of {', '.join(WEIGHTS)}, got {weights!r}")
+    p = Path(path)
+    if not p.is_dir():
+        return p
+    best = p / BEST_NAME
+    return best if weights == "best" and best.is_file() else p / CHECKPOINT_NAME
+
+
+def load_policy(checkpoint: str | os.PathLike, weights: str = "best") -> Policy:
+    """The greedy policy of a checkpoint file or run folder (see :func:`policy_file`), with its
+    layout and config."""
+    file = policy_file(checkpoint, weights)
+    data = load_checkpoint(file)
     cfg = config_from_dict(data["config"])
     layout = load_layout("\n".join(data["layout"]["grid"]))
     layout = dataclasses.replace(layout, name=data["layout"].get("name", layout.name))
@@ -85,6 +112,6 @@ def load_policy(checkpoint: str | os.PathLike) -> Policy:
         network = build_network(network_spec_of(data))
         network.load_state_dict(data["agent"]["online"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
-        raise CheckpointError(f"{checkpoint}: {load_error(err)}") from None
+        raise CheckpointError(f"{file}: {load_error(err)}") from None
     network.eval()
-    return Policy(network=network, layout=layout, config=cfg)
+    return Policy(network=network, layout=layout, config=cfg, source=str(file))

@@ -67,6 +67,7 @@ from maze_mujoco.layout import (
     Layout,
     load_layout,
 )
+from maze_mujoco.observations import CellObservation
 from maze_mujoco.policy import q_table
 from maze_mujoco.rollout import (
     Decision,
@@ -405,10 +406,17 @@ def log_map(
 
 
 def log_policy(
-    rec: rr.RecordingStream, layout: Layout, q_function: QFunction, static: bool = True
+    rec: rr.RecordingStream,
+    layout: Layout,
+    q_function: QFunction,
+    static: bool = True,
+    obs: str = "xy",
 ) -> dict[Cell, np.ndarray]:
-    """The greedy policy as one picture: free cells coloured by value (max Q), greedy arrows."""
-    table = q_table(q_function, layout)
+    """The greedy policy as one picture: free cells coloured by value (max Q), greedy arrows.
+
+    ``obs`` is what ``q_function`` sees of a cell (:mod:`maze_mujoco.observations`).
+    """
+    table = q_table(q_function, layout, CellObservation(layout, obs))
     cells = list(table)
     q = np.stack([table[c] for c in cells])
     log_map(rec, layout, dict(zip(cells, q.max(axis=1).tolist(), strict=True)), static=static)
@@ -748,12 +756,14 @@ def record_episodes(
     camera_fps: float = CAMERA_FPS,
     max_moves: int = MAX_EPISODE_MOVES,
     properties: Mapping[str, Mapping[str, Any]] | None = None,
+    obs: str = "xy",
 ) -> RecordingStats:
     """Run ``episodes`` physical episodes from the start and record them to the ``.rrd`` ``path``.
 
     ``q_function`` picks the greedy move (epsilon-greedy with ``epsilon``); ``None`` moves at
     random and logs no Q-values. ``properties`` adds recording property groups such as
     ``{"config": asdict(cfg)}``; the rollout settings and package versions are always added.
+    ``obs`` is what ``q_function`` sees (:mod:`maze_mujoco.observations`).
     """
     layout = load_layout(layout)
     if episodes < 1:
@@ -765,7 +775,7 @@ def record_episodes(
     if not camera_fps > 0:
         raise ValueError(f"camera_fps must be positive, got {camera_fps}")
     size = dict(zip(("width", "height"), CAMERA_SIZE, strict=True)) if camera_frames else {}
-    env = make_grid_env(layout, **size)
+    env = make_grid_env(layout, obs=obs, **size)
     out = RrdFile(path, rollout_blueprint(layout, camera_frames), f"{layout.name} rollout")
     stats = RecordingStats(path=out.path)
     keep = False
@@ -789,7 +799,7 @@ def record_episodes(
         if q_function is None:
             log_map(rec, layout)
         else:
-            log_policy(rec, layout, q_function)
+            log_policy(rec, layout, q_function, obs=obs)
         recorder = EpisodeRecorder(rec, env, camera_fps if camera_frames else None)
         rng = np.random.default_rng(seed)
         actor = epsilon_greedy(q_function, epsilon, rng)
@@ -898,10 +908,12 @@ class TrainingRecorder:
         self._previous = row
         self.rows += 1
 
-    def log_policy(self, row: Mapping[str, Any], layout: Layout, q_function: QFunction) -> None:
-        """A snapshot of the greedy policy map at ``row``'s episode."""
+    def log_policy(
+        self, row: Mapping[str, Any], layout: Layout, q_function: QFunction, obs: str = "xy"
+    ) -> None:
+        """A snapshot of the greedy policy map at ``row``'s episode (``obs``: what it sees)."""
         self._time(row)
-        log_policy(self.rec, layout, q_function, static=False)
+        log_policy(self.rec, layout, q_function, static=False, obs=obs)
 
     def close(self, keep: bool = True) -> Path:
         """Finish the file and move it into place."""
@@ -921,6 +933,7 @@ def record_training(
     properties: Mapping[str, Mapping[str, Any]] | None = None,
     layout: Layout | None = None,
     q_function: QFunction | None = None,
+    obs: str = "xy",
 ) -> Path:
     """Write the training curves of ``episode_rows`` (e.g. :func:`read_episode_log`) to ``path``.
 
@@ -932,5 +945,5 @@ def record_training(
             recorder.log_episode(row)
             last = row
         if last is not None and layout is not None and q_function is not None:
-            recorder.log_policy(last, layout, q_function)
+            recorder.log_policy(last, layout, q_function, obs)
     return Path(path)

@@ -12,9 +12,11 @@ from the moves waiting. An env's next action is sent before the solved check, wh
 time but changes nothing the action depends on. With one env a seed gives the same weights on
 every run; with more, the order in which moves arrive follows the workers' timing.
 
-After every learning move the trainer checks whether the greedy policy is solved
-(:func:`~maze_mujoco.evaluation.check_solved`); evaluation moves are counted apart from training
-moves (``eval_moves`` in ``metrics.json``).
+After every learning move the trainer checks whether the greedy policy is solved: optimal from
+every cell, and from S on the env itself (:class:`~maze_mujoco.evaluation.SolvedCheck`; its
+moves are counted apart from training moves, ``eval_moves`` in ``metrics.json``). It stops
+there, or with ``keep_going`` goes on checking, so that ``metrics.json`` says whether the
+policy stayed solved, and keeps the weights of the best check so far in ``best.pt``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import torch
 
 from maze_mujoco.agent import DQNAgent
 from maze_mujoco.checkpoint import (
+    BEST_NAME,
     CHECKPOINT_NAME,
     CheckpointError,
     check_layout,
@@ -40,7 +43,7 @@ from maze_mujoco.checkpoint import (
 )
 from maze_mujoco.config import TrainConfig, validate_config
 from maze_mujoco.envs import ENV_IDS, make_env
-from maze_mujoco.evaluation import RETURN_WINDOW, check_solved, evaluate, progress_word
+from maze_mujoco.evaluation import RETURN_WINDOW, Check, SolvedCheck, evaluate, progress_word
 from maze_mujoco.layout import Layout, load_layout
 from maze_mujoco.networks import network_spec
 from maze_mujoco.policy import load_error
@@ -58,7 +61,19 @@ class TrainState:
     faults: int = 0
     """Moves the physics truncated (divergence, a robot tipped over or stuck)."""
     solved: bool = False
+    """Whether the latest check found the greedy policy solved (at the end: the final one)."""
     moves_to_solve: int | None = None
+    """The move at which a check first found it solved."""
+    checks_after_solved: int = 0
+    """Checks since it was first solved..."""
+    solved_checks_after: int = 0
+    """...and how many of them found it solved still."""
+    best_share: float = -1.0
+    """The best check so far: its share of cells with an optimal greedy move..."""
+    best_solved: bool = False
+    """...whether it was solved..."""
+    best_move: int | None = None
+    """...and the move it was made at (its weights are in best.pt)."""
     wall_seconds: float = 0.0
     wall_seconds_to_solve: float | None = None
     stopped: str = "running"
@@ -87,8 +102,9 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
     """Build a run from ``cfg`` (or continue ``checkpoint``); raises ``ValueError`` on bad input."""
     validate_config(cfg)
     layout = load_layout(cfg.layout)
-    eval_env = make_env(cfg.env, layout, cfg.max_episode_moves)
-    ideal_env = eval_env if cfg.env == "ideal" else make_env("ideal", layout, cfg.max_episode_moves)
+    limit = cfg.max_episode_moves
+    eval_env = make_env(cfg.env, layout, limit, cfg.obs)
+    ideal_env = eval_env if cfg.env == "ideal" else make_env("ideal", layout, limit, cfg.obs)
     spec = network_spec(eval_env.observation_space, eval_env.action_space, cfg.network,
                         cfg.hidden_size)  # fmt: skip
     if checkpoint is not None:
@@ -97,9 +113,8 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
         check_layout(checkpoint, layout.grid, source=source)
         check_network(checkpoint, spec, source=source)
     # Before the agent: workers fork from a process that has not run torch yet.
-    env = make_env_pool(
-        ENV_IDS[cfg.env], layout, cfg.max_episode_moves, cfg.envs, random_start=cfg.random_start
-    )
+    env = make_env_pool(ENV_IDS[cfg.env], layout, cfg.max_episode_moves, cfg.envs,
+                        random_start=cfg.random_start, obs=cfg.obs)  # fmt: skip
     seeds = np.random.SeedSequence(cfg.seed).generate_state(4)
     agent = DQNAgent(cfg, eval_env.observation_space, eval_env.action_space, seed=int(seeds[0]))
     run = Run(
@@ -131,18 +146,27 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
     return run
 
 
-def checkpoint_payload(run: Run) -> dict[str, Any]:
-    """The checkpoint of ``run``: agent, trainer counters, env RNG, config, layout, network."""
+def checkpoint_payload(run: Run, policy_only: bool = False) -> dict[str, Any]:
+    """The checkpoint of ``run``: agent, trainer counters, env RNG, config, layout, network;
+    with ``policy_only``, of the agent only the online network (what ``best.pt`` holds)."""
+    state = run.state
+    if policy_only:
+        agent: dict[str, Any] = {"online": run.agent.online.state_dict()}
+        best = {"move": state.best_move, "share": state.best_share, "solved": state.best_solved}
+        trainer: dict[str, Any] = {"best": best}
+    else:
+        agent = run.agent.state_dict()
+        trainer = {
+            "state": asdict(state),
+            "start_rng": run.start_rng.bit_generator.state,
+            "env_rng": {"eval_env": run.eval_env.unwrapped.np_random.bit_generator.state},
+        }
     return {
         "config": asdict(run.config),
         "layout": {"name": run.layout.name, "grid": list(run.layout.grid)},
         "network": dict(run.agent.spec),
-        "agent": run.agent.state_dict(),
-        "trainer": {
-            "state": asdict(run.state),
-            "start_rng": run.start_rng.bit_generator.state,
-            "env_rng": {"eval_env": run.eval_env.unwrapped.np_random.bit_generator.state},
-        },
+        "agent": agent,
+        "trainer": trainer,
     }
 
 
@@ -152,12 +176,28 @@ def save_run(run: Run) -> None:
         save_checkpoint(run.run_dir / CHECKPOINT_NAME, checkpoint_payload(run))
 
 
+def save_best(run: Run) -> None:
+    """Write the online network as ``best.pt`` (a checkpoint that holds only the policy)."""
+    if run.run_dir is not None:
+        save_checkpoint(run.run_dir / BEST_NAME, checkpoint_payload(run, policy_only=True))
+
+
 def run_metrics(run: Run) -> dict[str, Any]:
     """The headline numbers of ``run`` for ``metrics.json`` (without its ``eval`` block)."""
     s = run.state
     return {
         "solved": s.solved,
+        "first_solved_at_move": s.moves_to_solve,
         "moves_to_solve": s.moves_to_solve,
+        "solved_share_after_first": None
+        if not s.checks_after_solved
+        else round(s.solved_checks_after / s.checks_after_solved, 4),
+        "best": {
+            "move": s.best_move,
+            "optimal_share": round(s.best_share, 4),
+            "solved": s.best_solved,
+            "file": BEST_NAME,
+        },  # fmt: skip
         "wall_seconds": round(s.wall_seconds, 3),
         "wall_seconds_to_solve": None
         if s.wall_seconds_to_solve is None
@@ -197,7 +237,8 @@ class TrainingLoop:
                                                                 append=run.resumed)  # fmt: skip
         self.bar = _progress_bar(cfg, agent.moves)
         self.t0 = time.perf_counter() - run.state.wall_seconds
-        self.last_failed: list = []
+        encode = run.eval_env.get_wrapper_attr("observe")
+        self.checker = SolvedCheck(run.layout, run.eval_env, encode)
         self.loss = math.nan
         self.done = run.state.solved and not cfg.keep_going
         run.state.stopped = "solved" if self.done else "running"
@@ -232,11 +273,7 @@ class TrainingLoop:
         self.ep_len[move.env] += 1
         if step_loss is not None:
             self.loss = step_loss
-            if not state.solved and self.solved_now():
-                state.solved = True
-                state.moves_to_solve = agent.moves
-                state.wall_seconds_to_solve = self.elapsed()
-                self.done = not cfg.keep_going
+            self.check()
         if move.outcome is not None or self.done:
             self.end_episode(move)
         if self.bar is not None:
@@ -245,12 +282,25 @@ class TrainingLoop:
             state.wall_seconds = self.elapsed()
             save_run(run)
 
-    def solved_now(self) -> bool:
-        """The solved check; the moves it cost count as evaluation moves."""
-        run = self.run
-        solved, cost = check_solved(run.agent.q_values, run.layout, run.eval_env, self.last_failed)
-        run.state.eval_moves += cost
-        return solved
+    def check(self) -> Check:
+        """Check the greedy policy: count it, keep it if it is the best, stop if solved."""
+        run, state = self.run, self.run.state
+        before = self.checker.eval_moves
+        check = self.checker(run.agent.q_values)
+        state.eval_moves += self.checker.eval_moves - before
+        if state.moves_to_solve is not None:
+            state.checks_after_solved += 1
+            state.solved_checks_after += check.solved
+        elif check.solved:
+            state.moves_to_solve = run.agent.moves
+            state.wall_seconds_to_solve = self.elapsed()
+        state.solved = check.solved
+        if (check.solved, check.share) > (state.best_solved, state.best_share):
+            state.best_solved, state.best_share = check.solved, check.share
+            state.best_move = run.agent.moves
+            save_best(run)
+        self.done = check.solved and not run.config.keep_going
+        return check
 
     def end_episode(self, move: Move) -> None:
         """Count the episode that ``move`` ended (or that training stopped) and log its row."""
@@ -279,6 +329,8 @@ class TrainingLoop:
             self.collector.start(run.env.reset(seed=int(run.start_rng.integers(2**31))))
             while not (self.done or run.agent.moves >= cfg.max_moves):
                 self.learn(self.collector.next())
+            if not self.done:  # check the final weights: solved means solved at the end
+                self.check()
             state.stopped = "solved" if state.solved and not cfg.keep_going else "budget"
         except KeyboardInterrupt:
             state.stopped = "interrupted"

@@ -93,6 +93,8 @@ class EnvFactory:
     layout: Layout
     max_episode_steps: int
     random_start: bool = False
+    obs: str = "xy"
+    """The observation kind (:mod:`maze_mujoco.observations`)."""
     in_worker: bool = False
     """Set for ``AsyncVectorEnv`` workers: they leave Ctrl-C to the trainer."""
 
@@ -100,7 +102,8 @@ class EnvFactory:
         if self.in_worker:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
         register_envs()  # also in a worker that unpickled this factory
-        env = gym.make(self.env_id, layout=self.layout, max_episode_steps=self.max_episode_steps)
+        env = gym.make(self.env_id, layout=self.layout, max_episode_steps=self.max_episode_steps,
+                       obs=self.obs)  # fmt: skip
         return RandomStart(env) if self.random_start else env
 
 
@@ -359,9 +362,11 @@ def make_env_pool(
     n: int,
     random_start: bool = False,
     context: str | None = None,
+    obs: str = "xy",
 ) -> EnvPool:
-    """``n`` grid envs of ``env_id`` on ``layout`` for the trainer."""
-    return EnvPool(EnvFactory(env_id, layout, max_episode_steps, random_start), n, context)
+    """``n`` grid envs of ``env_id`` on ``layout`` showing ``obs``, for the trainer."""
+    factory = EnvFactory(env_id, layout, max_episode_steps, random_start, obs)
+    return EnvPool(factory, n, context)
 
 
 __all__ = [

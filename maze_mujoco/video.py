@@ -448,19 +448,21 @@ def write_episode_video(
     episodes: int = 1,
     caption: bool = True,
     options: dict | None = None,
+    obs: str = "xy",
 ) -> VideoStats:
     """Render ``episodes`` episodes of ``actor`` (None: random moves) into one mp4 at ``path``.
 
     ``actor`` maps an observation to a move (or a :class:`~maze_mujoco.rollout.Decision`).
     ``env_or_layout`` is a grid env (``TreasureMazeGrid-v0``, wrapped or not; left open) or a
-    layout to build one for (closed here). ``seed`` seeds the first reset and the random moves.
+    layout to build one for (closed here), showing ``actor`` the observation ``obs``. ``seed``
+    seeds the first reset and the random moves.
     """
     if episodes < 1 or max_moves < 1:
         raise ValueError(f"episodes and max_moves must be at least 1, got {episodes}, {max_moves}")
     check_camera(camera)
     check_video_size(width, height)
     owned = isinstance(env_or_layout, (Layout, str, os.PathLike))
-    env = make_grid_env(load_layout(env_or_layout)) if owned else env_or_layout  # type: ignore[arg-type]
+    env = make_grid_env(load_layout(env_or_layout), obs=obs) if owned else env_or_layout  # type: ignore[arg-type]
     start = time.perf_counter()
     try:
         check_fps(fps, control_rate(grid_moves(env)))

@@ -395,7 +395,9 @@ KILLED_DURING_SAVE = """
 import os, signal, sys
 import torch
 real, saves = torch.save, []
-def save(obj, f):  # the third save writes half its bytes, then the process is killed
+def save(obj, f):  # the third checkpoint save writes half its bytes, then the process is killed
+    if "checkpoint" not in str(getattr(f, "name", "")):
+        return real(obj, f)  # best.pt
     saves.append(1)
     if len(saves) == 3:
         real(obj, f)
@@ -579,13 +581,17 @@ def test_an_optional_choice_reads_as_optional(capsys):
     assert "--env {physical,ideal}" in text and "{None" not in text
 
 
-def test_a_version_1_checkpoint_loads_as_a_policy_and_refuses_to_resume(run_dir, tmp_path, capsys):
+def test_a_version_1_checkpoint_loads_as_a_policy_and_refuses_to_resume(tmp_path, capsys):
     from maze_mujoco.policy import load_policy
 
-    data = load_checkpoint(run_dir)
+    new = tmp_path / "new"
+    assert main(["--env", "ideal", "--obs", "xy", "--out", str(new), "--max-moves", "150",
+                 "--keep-going", *QUIET]) == 0  # fmt: skip
+    data = load_checkpoint(new / "checkpoint.pt")  # as 0.1 wrote them: no obs, no network kind
     old = tmp_path / "old"
     old.mkdir()
     net = data["network"]
+    del data["config"]["obs"]
     data["version"] = 1
     data["network"] = {"obs_dim": 2, "n_actions": 4, "hidden_size": net["hidden_size"]}
     torch.save(data, old / "checkpoint.pt")

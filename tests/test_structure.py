@@ -14,6 +14,7 @@ PACKAGE = ROOT / "maze_mujoco"
 
 LAYERS: list[tuple[str, set[str]]] = [
     ("data", {"maze_mujoco.atomic", "maze_mujoco.layout", "maze_mujoco.gl", "maze_mujoco.runs"}),
+    ("observations", {"maze_mujoco.observations"}),
     ("scene", {"maze_mujoco.scene"}),
     ("physics", {"maze_mujoco.env", "maze_mujoco.ideal"}),
     ("moves", {"maze_mujoco.grid"}),

@@ -18,11 +18,12 @@ from maze_mujoco.cli.train import main
 from maze_mujoco.config import PRESETS, TrainConfig, preset_config
 from maze_mujoco.evaluation import grid_path, predicts_optimal, progress_word
 from maze_mujoco.layout import load_layout
+from maze_mujoco.observations import CellObservation
 from maze_mujoco.policy import load_policy
 from maze_mujoco.trainer import train
 
 ROOT = Path(__file__).resolve().parents[1]
-RUN_FILES = {"checkpoint.pt", "config.json", "metrics.json", "episodes.csv"}
+RUN_FILES = {"checkpoint.pt", "best.pt", "config.json", "metrics.json", "episodes.csv"}
 QUIET = ["--no-progress", "--no-video", "--no-record"]
 
 
@@ -76,14 +77,22 @@ def test_seed_preset_is_the_tutorials_hyperparameters():
 # --- training ------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("preset", ["default", "seed"])
-def test_both_presets_solve_the_ideal_seed_maze(preset):
-    agent, metrics = train(ideal(preset=preset, max_moves=8_000, seed=0, eval_episodes=1))
+def test_the_default_preset_solves_the_ideal_seed_maze_from_every_cell():
+    agent, metrics = train(ideal(max_moves=8_000, seed=0, eval_episodes=1))
     assert metrics["solved"] and metrics["stopped"] == "solved"
-    assert metrics["moves_to_solve"] == agent.moves <= 8_000
-    start = metrics["eval"]["start"]
+    assert metrics["moves_to_solve"] == metrics["first_solved_at_move"] == agent.moves <= 8_000
+    start, every = metrics["eval"]["start"], metrics["eval"]["all_cells"]
     assert start["path_length"] == start["optimal_moves"] == 8
     assert start["success_rate"] == 1.0 and start["env"] == "ideal"
+    assert every["optimal_rate"] == every["success_rate"] == 1.0  # solved means every cell
+
+
+def test_the_seed_preset_is_judged_by_the_same_rule():
+    """The tutorial's input and hyperparameters: solved only if optimal from every cell."""
+    _, metrics = train(ideal(preset="seed", max_moves=3_000, seed=0, eval_episodes=1))
+    every = metrics["eval"]["all_cells"]
+    assert metrics["network"]["obs_shape"] == [2]  # the tutorial's normalised (row, col)
+    assert metrics["solved"] == (every["optimal_rate"] == 1.0 and metrics["stopped"] == "solved")
 
 
 def test_time_outs_are_not_stored_as_terminal():
@@ -91,7 +100,7 @@ def test_time_outs_are_not_stored_as_terminal():
     layout = load_layout("seed")
     agent, _ = train(ideal(max_moves=400, max_episode_moves=3, keep_going=True, eval_episodes=1))
     buf = agent.buffer
-    cells = [layout.denormalise(o) for o in buf.next_obs[: len(buf)]]
+    cells = [CellObservation(layout, "onehot").cell(o) for o in buf.next_obs[: len(buf)]]
     terminal = np.array([layout.is_terminal(c) for c in cells])
     assert np.array_equal(buf.terminated[: len(buf)].astype(bool), terminal)
     assert (~terminal).sum() > 300
@@ -141,13 +150,13 @@ def test_checkpoint_round_trip(ideal_run):
     assert data["trainer"]["state"]["episodes"] == metrics["episodes"]
     policy = load_policy(ideal_run / "checkpoint.pt")
     assert policy.layout.grid == load_layout("seed").grid and policy.config.env == "ideal"
-    q = policy(policy.layout.normalise(policy.layout.start))
+    q = policy(policy.observe(policy.layout.start))
     assert q.shape == (4,) and q.dtype == np.float32
     online = data["agent"]["online"]
     assert all(torch.equal(v, policy.network.state_dict()[k]) for k, v in online.items())
     cell = policy.layout.start
     for _ in range(policy.layout.optimal_moves):  # the solved policy walks the optimal path
-        cell = policy.layout.move(cell, policy.action(policy.layout.normalise(cell)))
+        cell = policy.layout.move(cell, policy.action(policy.observe(cell)))
     assert cell == policy.layout.treasure
 
 

@@ -16,6 +16,7 @@ from maze_mujoco.config import preset_config
 from maze_mujoco.envs import ENV_IDS
 from maze_mujoco.grid import make_grid_env
 from maze_mujoco.layout import load_layout
+from maze_mujoco.observations import CellObservation
 from maze_mujoco.trainer import start_run, train, train_run
 from maze_mujoco.vector import (
     WORKER_NICE,
@@ -152,7 +153,10 @@ def test_two_envs_train_to_solved_and_store_no_cross_episode_move():
     for obs, action, next_obs, terminated in zip(
         buf.obs[:n], buf.action[:n], buf.next_obs[:n], buf.terminated[:n], strict=True
     ):
-        cell, nxt = layout.denormalise(obs), layout.denormalise(next_obs)
+        cell, nxt = (
+            CellObservation(layout, "onehot").cell(obs),
+            CellObservation(layout, "onehot").cell(next_obs),
+        )
         assert not layout.is_terminal(cell)  # no move starts where an episode ended
         assert layout.move(cell, int(action)) == nxt  # nor lands on the next one's start
         assert bool(terminated) == layout.is_terminal(nxt)

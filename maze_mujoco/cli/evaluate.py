@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from maze_mujoco.cli.args import config_from_args, config_parser
 from maze_mujoco.envs import ENV_IDS, make_env
 from maze_mujoco.evaluation import evaluate, summary
-from maze_mujoco.policy import load_policy
+from maze_mujoco.policy import WEIGHTS, load_policy
 
 
 @dataclass
@@ -22,6 +22,9 @@ class EvaluateConfig:
     """Greedy episodes from the start."""
     json: bool = False
     """Print the evaluation as JSON instead of text."""
+    weights: str = field(default="best", metadata={"choices": WEIGHTS})
+    """Which weights of a run folder: best (best.pt, the best evaluation during training, where
+    the run has one) or last (checkpoint.pt, the final state)."""
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
@@ -32,20 +35,22 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     ns = parser.parse_args(argv)
     cfg = config_from_args(EvaluateConfig, ns)
     try:
-        policy = load_policy(ns.checkpoint)
+        policy = load_policy(ns.checkpoint, cfg.weights)
         if cfg.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {cfg.episodes}")
         env_name = cfg.env or policy.config.env
         limit = policy.config.max_episode_moves
-        env = make_env(env_name, policy.layout, limit)
-        ideal = env if env_name == "ideal" else make_env("ideal", policy.layout, limit)
+        obs = policy.config.obs
+        env = make_env(env_name, policy.layout, limit, obs)
+        ideal = env if env_name == "ideal" else make_env("ideal", policy.layout, limit, obs)
     except ValueError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
     env.reset(seed=policy.config.seed)
     result = evaluate(policy, policy.layout, env, env_name, ideal, cfg.episodes)
     if cfg.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps({"checkpoint": policy.source, **result}, indent=2))
     else:
+        print(f"{policy.source}:")
         print(summary({"eval": result}, policy.layout, policy.arrows()))
     return 0

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from maze_mujoco.cli.args import check_output_file, config_from_args, config_parser
 from maze_mujoco.layout import MAX_EPISODE_MOVES, load_layout
-from maze_mujoco.policy import load_policy
+from maze_mujoco.policy import WEIGHTS, load_policy
 from maze_mujoco.recording import CAMERA_FPS, record_episodes
 
 
@@ -33,6 +33,9 @@ class RecordConfig:
     """Camera frames per second of sim time."""
     max_moves: int = MAX_EPISODE_MOVES
     """Moves before an episode stops."""
+    weights: str = field(default="best", metadata={"choices": WEIGHTS})
+    """Which weights of a run folder: best (best.pt, the best evaluation during training, where
+    the run has one) or last (checkpoint.pt, the final state)."""
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
@@ -55,19 +58,19 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     prog = parser.prog
     try:
         check_output_file(ns.output)
-        q_function, properties = None, {}
+        q_function, properties, obs = None, {}, "xy"
         layout = load_layout(cfg.layout or "seed")
         if ns.checkpoint is not None:
-            policy = load_policy(ns.checkpoint)
+            policy = load_policy(ns.checkpoint, cfg.weights)
             if cfg.layout is not None and layout.grid != policy.layout.grid:
                 raise ValueError(
                     f"--layout {cfg.layout!r} is not the layout the checkpoint was "
                     f"trained on ({policy.layout.name!r})"
                 )
-            layout, q_function = policy.layout, policy
+            layout, q_function, obs = policy.layout, policy, policy.config.obs
             properties = {
                 "config": dataclasses.asdict(policy.config),
-                "checkpoint": {"path": str(ns.checkpoint)},
+                "checkpoint": {"path": policy.source},
             }
         stats = record_episodes(
             layout,
@@ -80,6 +83,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
             camera_fps=cfg.camera_fps,
             max_moves=cfg.max_moves,
             properties=properties,
+            obs=obs,
         )
     except (ValueError, OSError) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from maze_mujoco.cli.args import check_output_file, config_from_args, config_parser
 from maze_mujoco.gl import check_gl
 from maze_mujoco.layout import MAX_EPISODE_MOVES, load_layout
-from maze_mujoco.policy import load_policy
+from maze_mujoco.policy import WEIGHTS, load_policy
 from maze_mujoco.scene import CAMERAS
 from maze_mujoco.video import DEFAULT_FPS, DEFAULT_HEIGHT, DEFAULT_WIDTH, write_episode_video
 
@@ -36,6 +36,9 @@ class RenderConfig:
     checkpoint drives the maze it was trained on."""
     caption: bool = True
     """Draw the move, action, reward and return on the frames."""
+    weights: str = field(default="best", metadata={"choices": WEIGHTS})
+    """Which weights of a run folder: best (best.pt, the best evaluation during training, where
+    the run has one) or last (checkpoint.pt, the final state)."""
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
@@ -59,21 +62,22 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         if ns.checkpoint is not None:
             if cfg.layout is not None:
                 raise ValueError("--layout is for random moves; a checkpoint drives its own maze")
-            trained = load_policy(ns.checkpoint)
+            trained = load_policy(ns.checkpoint, cfg.weights)
             layout, actor = trained.layout, trained.action
             if cfg.max_moves is None:
                 max_moves = trained.config.max_episode_moves
         else:
             layout = load_layout(cfg.layout or "seed")
+        obs = trained.config.obs if ns.checkpoint is not None else "xy"
         stats = write_episode_video(
             layout, actor, ns.output, camera=cfg.camera, width=cfg.width, height=cfg.height,
             fps=cfg.fps, seed=cfg.seed, max_moves=max_moves, episodes=cfg.episodes,
-            caption=cfg.caption,
+            caption=cfg.caption, obs=obs,
         )  # fmt: skip
     except (ValueError, RuntimeError, OSError) as err:
         print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
-    who = "random moves" if actor is None else f"checkpoint {ns.checkpoint}"
+    who = "random moves" if actor is None else f"checkpoint {trained.source}"
     print(
         f"wrote {stats.path}: {stats.frames} frames, {stats.width}x{stats.height} at {stats.fps} "
         f"fps, {stats.sim_seconds:.2f} s of sim time, {who} on {layout.name!r} "

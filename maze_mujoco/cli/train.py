@@ -14,7 +14,7 @@ from maze_mujoco.cli.args import config_parser, flat_fields
 from maze_mujoco.config import TrainConfig, preset_config
 from maze_mujoco.evaluation import summary
 from maze_mujoco.experiment import new_run, resume_run, write_episode_outputs
-from maze_mujoco.policy import greedy_actions
+from maze_mujoco.policy import Policy
 from maze_mujoco.runs import METRICS_JSON, write_json
 from maze_mujoco.trainer import Run, run_metrics, save_run, train_run
 from maze_mujoco.vector import WorkerDied
@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         if metrics["stopped"] == "interrupted":
             print(f"interrupted: checkpoint saved; continue with --resume {run.run_dir}")
             return interrupted_exit_code(caught)
-        print(summary(metrics, run.layout, greedy_actions(run.agent.q_values, run.layout)))
+        policy = Policy(run.agent.online, run.layout, cfg)
+        print(summary(metrics, run.layout, policy.arrows()))
         try:
             for path in write_episode_outputs(run):
                 print(f"wrote {path}")
