@@ -1,8 +1,9 @@
 """Moves and wall seconds to solve the maze: both presets against Stable-Baselines3's DQN.
 
-Every method is judged by the same rule as the trainer (``maze_mujoco.evaluation.check_solved``:
-the greedy episode from the start on the trained env reaches the treasure in the BFS-optimal
-moves) after every learning move, on the same env, seeds and machine, one run at a time::
+Every method is judged by the same rule as the trainer (``maze_mujoco.evaluation.SolvedCheck``:
+the greedy move is optimal from every cell, and the greedy episode from the start on the
+trained env reaches the treasure in the BFS-optimal moves) after every learning move, on the
+same env, seeds and machine, one run at a time::
 
     python benchmarks/bench_train.py                 # 10 seeds, physical seed maze
     python benchmarks/bench_train.py --env ideal --seeds 5 --json out.json
@@ -29,7 +30,7 @@ import torch
 
 from maze_mujoco.config import preset_config
 from maze_mujoco.envs import make_env
-from maze_mujoco.evaluation import check_solved
+from maze_mujoco.evaluation import SolvedCheck
 from maze_mujoco.layout import load_layout
 from maze_mujoco.trainer import train
 
@@ -49,8 +50,14 @@ def run_preset(
     return {"moves": m["moves_to_solve"], "wall": m["wall_seconds_to_solve"]}
 
 
-def run_sb3(env_name: str, layout_name: str, seed: int, budget: int) -> dict[str, Any]:
-    """One SB3 DQN run with the tutorial's hyperparameters, stopped when solved."""
+def run_sb3(
+    env_name: str, layout_name: str, seed: int, budget: int, keep_going: bool = False
+) -> dict[str, Any]:
+    """One SB3 DQN run with the tutorial's hyperparameters on the tutorial's ``(row, col)``,
+    judged by the trainer's own :class:`~maze_mujoco.evaluation.SolvedCheck` after every step:
+    stopped when first solved, or with ``keep_going`` run to the budget. ``moves``/``wall``:
+    when it was first solved; ``final``: whether the last weights are solved; ``share_after``:
+    the share of the checks after the first solve that found it solved."""
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -60,12 +67,15 @@ def run_sb3(env_name: str, layout_name: str, seed: int, budget: int) -> dict[str
     eval_env.reset(seed=seed + 10_000)
     learning_starts = 1_000
 
+    check = SolvedCheck(layout, eval_env, eval_env.get_wrapper_attr("observe"))
+
     class Solved(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.failed: list = []
             self.moves: int | None = None
             self.wall: float | None = None
+            self.after = self.solved_after = 0
+            self.final = False
             self.t0 = time.perf_counter()
 
         def q_fn(self, obs):
@@ -77,10 +87,14 @@ def run_sb3(env_name: str, layout_name: str, seed: int, budget: int) -> dict[str
         def _on_step(self) -> bool:
             if self.num_timesteps <= learning_starts:
                 return True
-            solved, _ = check_solved(self.q_fn, layout, eval_env, self.failed)
-            if solved:
+            solved = check(self.q_fn).solved
+            self.final = solved
+            if self.moves is not None:
+                self.after += 1
+                self.solved_after += solved
+            elif solved:
                 self.moves, self.wall = self.num_timesteps, time.perf_counter() - self.t0
-            return not solved
+            return keep_going or not solved
 
     model = DQN(
         "MlpPolicy",
@@ -104,7 +118,9 @@ def run_sb3(env_name: str, layout_name: str, seed: int, budget: int) -> dict[str
     callback = Solved()
     callback.t0 = time.perf_counter()
     model.learn(total_timesteps=budget, callback=callback)
-    return {"moves": callback.moves, "wall": callback.wall}
+    share = callback.solved_after / callback.after if callback.after else None
+    return {"moves": callback.moves, "wall": callback.wall, "final": callback.final,
+            "share_after": share}  # fmt: skip
 
 
 def stats(values: list[float | None]) -> dict[str, Any]:

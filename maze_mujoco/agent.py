@@ -50,7 +50,12 @@ class AgentConfig:
     gradient_steps: int = 1
     """Gradient steps after every move once learning has started."""
     target_sync_every: int = 500
-    """Moves between copies of the online network into the target network."""
+    """Moves between updates of the target network from the online one."""
+    target_tau: float = 1.0
+    """Weight of the online network in each target update (Polyak averaging, as SB3's tau):
+    1 copies it outright, the tutorial's hard sync."""
+    max_grad_norm: float | None = None
+    """Clip each gradient step's norm to this (None: no clipping, the tutorial's)."""
     double_dqn: bool = False
     """Double DQN: the online network picks the next action, the target network values it."""
     epsilon_start: float = 1.0
@@ -248,8 +253,18 @@ class DQNAgent:
         self.moves += 1
         loss = self.learn(self.config.gradient_steps, between_steps) if self.learning else None
         if should_sync_target(self.moves, self.config.target_sync_every):
-            self.target.load_state_dict(self.online.state_dict())
+            self.sync_target()
         return loss
+
+    @torch.no_grad()
+    def sync_target(self) -> None:
+        """Move the target network towards the online one by ``target_tau`` (1: a copy)."""
+        tau = self.config.target_tau
+        if tau >= 1.0:
+            self.target.load_state_dict(self.online.state_dict())
+            return
+        for target, online in zip(self.target.parameters(), self.online.parameters(), strict=True):
+            target.lerp_(online, tau)
 
     def learn(
         self, steps: int = 1, between_steps: Callable[[], None] | None = None
@@ -283,6 +298,8 @@ class DQNAgent:
             loss = td_loss(q, target, c.loss)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            if c.max_grad_norm is not None:
+                torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
             self.optimizer.step()
             self.train_steps += 1
             losses.append(loss.detach())

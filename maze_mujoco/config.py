@@ -129,6 +129,10 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--gamma must be in [0, 1], got {cfg.gamma}")
     if not 0.0 < cfg.lr < math.inf:
         raise ValueError(f"--lr must be a positive number, got {cfg.lr}")
+    if not 0.0 < cfg.target_tau <= 1.0:
+        raise ValueError(f"--target-tau must be in (0, 1], got {cfg.target_tau}")
+    if cfg.max_grad_norm is not None and not 0.0 < cfg.max_grad_norm < math.inf:
+        raise ValueError(f"--max-grad-norm must be a positive number, got {cfg.max_grad_norm}")
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:

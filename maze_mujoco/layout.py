@@ -77,6 +77,28 @@ LAYOUTS: dict[str, str] = {
         # # # . # . # # .
         . . . . . . # T .
     """,
+    # 7x7 with walls and five traps; the shortest path from S takes 12 moves.
+    "maze7": """
+        S . . # . . .
+        . X . # . X .
+        . # . . . # .
+        . # # X . # .
+        . . . . . # .
+        # X # # . . .
+        . . . . . X T
+    """,
+    # 9x9 with walls and eight traps; the shortest path from S takes 18 moves.
+    "maze9": """
+        S . . . # . . . .
+        # . X . # . X # .
+        . . . . # . . # .
+        . X # # # # . # .
+        . . . . . X . . .
+        # # # X . # # X .
+        . . . . . . . . .
+        . X # # . # . # X
+        . . . . . X . . T
+    """,
     # The smallest legal maze.
     "tiny": """
         S .

@@ -27,7 +27,8 @@ def test_seed_layout_is_the_tutorials_maze():
 
 
 @pytest.mark.parametrize(
-    ("name", "optimal"), [("seed", 8), ("walls", 12), ("corridor", 15), ("tiny", 2)]
+    ("name", "optimal"),
+    [("seed", 8), ("walls", 12), ("corridor", 15), ("tiny", 2), ("maze7", 12), ("maze9", 18)],
 )
 def test_bfs_optimal_moves(name, optimal):
     assert load_layout(name).optimal_moves == optimal

@@ -1,0 +1,162 @@
+"""Solved from every cell, and staying solved: moves to solve over many seeds, and stability.
+
+    python benchmarks/bench_solve.py                      # 40 seeds each: the full table
+    python benchmarks/bench_solve.py --seeds 8 --stability-seeds 4 --sb3-seeds 1   # a quick look
+    python benchmarks/bench_solve.py --json out.json
+
+Every run is ``maze_mujoco.trainer.train`` with the default preset (one env, one torch
+thread) judged by the trainer's own rule (``SolvedCheck``: the greedy move optimal from every
+free cell, and the greedy episode from S optimal on the trained env):
+
+- **to solve**: moves and wall seconds to first solved on each layout (physical env by
+  default), median, p90 and max over the seeds, and the share solved within ``--budget``;
+- **stability**: ``--keep-going`` to ``--stability-moves`` on the ideal env; the share of
+  seeds whose *final* weights are still solved, and the mean share of the checks after the
+  first solve that found it solved;
+- **the tutorial** (``--preset seed``) under the same rule, and Stable-Baselines3's DQN with
+  the tutorial's hyperparameters on the tutorial's ``(row, col)``, kept going to the budget.
+
+Runs go to ``--jobs`` processes at once (default: this machine's cores), so wall seconds are
+those of a run sharing the machine with ``jobs - 1`` others; moves do not depend on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+
+def one_run(kind: str, layout: str, env: str, seed: int, budget: int) -> dict[str, Any]:
+    """One training run: ``default``, ``seed`` (presets), ``stable`` (default, kept going) or
+    ``sb3``; what it reports about solving."""
+    import torch
+
+    torch.set_num_threads(1)
+    if kind == "sb3":
+        from bench_train import run_sb3
+
+        r = run_sb3(env, layout, seed, budget, keep_going=True)
+        return {"moves": r["moves"], "wall": r["wall"], "final": r["final"],
+                "share_after": r["share_after"]}  # fmt: skip
+    from maze_mujoco.config import preset_config
+    from maze_mujoco.trainer import train
+
+    preset = "seed" if kind == "seed" else "default"
+    cfg = preset_config(preset, env=env, layout=layout, seed=seed, max_moves=budget,
+                        keep_going=kind == "stable", progress=False, eval_episodes=1)  # fmt: skip
+    _, m = train(cfg)
+    return {
+        "moves": m["first_solved_at_move"],
+        "wall": m["wall_seconds_to_solve"],
+        "final": m["solved"],
+        "share_after": m["solved_share_after_first"],
+        "all_cells_final": m["eval"]["all_cells"]["optimal_rate"],
+    }
+
+
+def spread(values: list[float | None]) -> dict[str, Any]:
+    """Solved count, median, p90 and max over the runs that solved."""
+    done = sorted(v for v in values if v is not None)
+    if not done:
+        return {"solved": 0, "median": None, "p90": None, "max": None}
+    return {
+        "solved": len(done),
+        "median": statistics.median(done),
+        "p90": float(np.percentile(done, 90)),
+        "max": max(done),
+    }
+
+
+def fmt(x: float | None, digits: int = 0) -> str:
+    return "-" if x is None else f"{x:,.{digits}f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the groups, print the table (and write the runs as JSON)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--layouts", default="seed,maze7,maze9", help="comma-separated")
+    parser.add_argument("--env", choices=("physical", "ideal"), default="physical")
+    parser.add_argument("--seeds", type=int, default=40, help="seeds 0..N-1 per layout")
+    parser.add_argument("--budget", type=int, default=30_000, help="moves per run")
+    parser.add_argument("--stability-seeds", type=int, default=40)
+    parser.add_argument("--stability-moves", type=int, default=10_000)
+    parser.add_argument("--tutorial-seeds", type=int, default=10)
+    parser.add_argument("--sb3-seeds", type=int, default=3)
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--json", help="also write every run to this JSON file")
+    args = parser.parse_args(argv)
+    layouts = args.layouts.split(",")
+    jobs: list[tuple[str, tuple]] = []
+    for layout in layouts:
+        jobs += [(f"solve {layout}", ("default", layout, args.env, s, args.budget))
+                 for s in range(args.seeds)]  # fmt: skip
+    jobs += [("stability seed", ("stable", "seed", "ideal", s, args.stability_moves))
+             for s in range(args.stability_seeds)]  # fmt: skip
+    jobs += [("tutorial seed", ("seed", "seed", "ideal", s, args.budget))
+             for s in range(args.tutorial_seeds)]  # fmt: skip
+    jobs += [("sb3 seed", ("sb3", "seed", "ideal", s, args.budget)) for s in range(args.sb3_seeds)]
+    start = time.perf_counter()
+    results: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in jobs}
+    with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = [(name, a, pool.submit(one_run, *a)) for name, a in jobs]
+        for i, (name, a, future) in enumerate(futures, 1):
+            r = future.result()
+            results[name].append({"seed": a[3], **r})
+            print(f"[{i}/{len(jobs)}] {name} seed {a[3]}: moves {r['moves']} final {r['final']}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+    elapsed = time.perf_counter() - start
+
+    print(f"\n{args.jobs} jobs at once, {elapsed:.0f} s in all; budget {args.budget:,} moves\n")
+    print(
+        "| group | env | solved | moves to solve (median / p90 / max) | max / median "
+        "| wall s (median / p90 / max) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
+    seed_median = None
+    for layout in layouts:
+        runs = results[f"solve {layout}"]
+        mv, wl = spread([r["moves"] for r in runs]), spread([r["wall"] for r in runs])
+        seed_median = mv["median"] if layout == "seed" else seed_median
+        worst = "-" if not mv["median"] else f"{mv['max'] / mv['median']:.2f}"
+        versus = ""
+        if layout != "seed" and seed_median and mv["median"]:
+            versus = f" ({mv['median'] / seed_median:.2f} x seed's median)"
+        print(f"| default on `{layout}`{versus} | {args.env} | {mv['solved']}/{len(runs)} | "
+              f"{fmt(mv['median'])} / {fmt(mv['p90'])} / {fmt(mv['max'])} | {worst} | "
+              f"{fmt(wl['median'], 2)} / {fmt(wl['p90'], 2)} / {fmt(wl['max'], 2)} |")  # fmt: skip
+    for name, label in (("tutorial seed", "`--preset seed` on `seed`"),
+                        ("sb3 seed", "SB3 DQN, tutorial's, on `seed`")):  # fmt: skip
+        runs = results[name]
+        if runs:
+            mv = spread([r["moves"] for r in runs])
+            print(f"| {label} | ideal | {mv['solved']}/{len(runs)} | {fmt(mv['median'])} / "
+                  f"{fmt(mv['p90'])} / {fmt(mv['max'])} | | |")  # fmt: skip
+    print()
+    for name, label in (("stability seed", f"default, kept going to {args.stability_moves:,}"),
+                        ("sb3 seed", f"SB3 DQN, kept going to {args.budget:,}")):  # fmt: skip
+        runs = results[name]
+        if not runs:
+            continue
+        final = sum(bool(r["final"]) for r in runs)
+        shares = [r["share_after"] for r in runs if r["share_after"] is not None]
+        share = f"{statistics.mean(shares):.3f} (min {min(shares):.3f})" if shares else "-"
+        print(f"stability, {label} on `seed` (ideal): final weights solved {final}/{len(runs)}; "
+              f"share of checks after the first solve still solved: {share}")  # fmt: skip
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({"args": vars(args), "elapsed": elapsed, "runs": results}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    raise SystemExit(main())
