@@ -35,9 +35,11 @@ from typing import Any
 import numpy as np
 
 
-def one_run(kind: str, layout: str, env: str, seed: int, budget: int) -> dict[str, Any]:
+def one_run(
+    kind: str, layout: str, env: str, seed: int, budget: int, overrides: dict | None = None
+) -> dict[str, Any]:
     """One training run: ``default``, ``seed`` (presets), ``stable`` (default, kept going) or
-    ``sb3``; what it reports about solving."""
+    ``sb3``; what it reports about solving. ``overrides`` change the default preset's fields."""
     import torch
 
     torch.set_num_threads(1)
@@ -51,8 +53,10 @@ def one_run(kind: str, layout: str, env: str, seed: int, budget: int) -> dict[st
     from maze_mujoco.trainer import train
 
     preset = "seed" if kind == "seed" else "default"
+    extra = {} if kind == "seed" else dict(overrides or {})
     cfg = preset_config(preset, env=env, layout=layout, seed=seed, max_moves=budget,
-                        keep_going=kind == "stable", progress=False, eval_episodes=1)  # fmt: skip
+                        keep_going=kind == "stable", progress=False, eval_episodes=1,
+                        **extra)  # fmt: skip
     _, m = train(cfg)
     return {
         "moves": m["first_solved_at_move"],
@@ -61,6 +65,31 @@ def one_run(kind: str, layout: str, env: str, seed: int, budget: int) -> dict[st
         "share_after": m["solved_share_after_first"],
         "all_cells_final": m["eval"]["all_cells"]["optimal_rate"],
     }
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` pairs as typed config fields (a bad name or value exits with one line)."""
+    import dataclasses
+    import typing
+
+    from maze_mujoco.config import TrainConfig
+
+    hints = typing.get_type_hints(TrainConfig)
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        name, _, text = item.partition("=")
+        if name not in names:
+            raise SystemExit(f"bench_solve.py: error: --set {item}: no field {name!r}")
+        kind = hints[name]
+        if text.lower() == "none":
+            out[name] = None
+        elif kind is bool or kind == "bool":
+            out[name] = text.lower() in ("1", "true", "yes")
+        else:
+            base = [a for a in typing.get_args(kind) if a is not type(None)]
+            out[name] = (base[0] if base else kind)(text)
+    return out
 
 
 def spread(values: list[float | None]) -> dict[str, Any]:
@@ -93,13 +122,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sb3-seeds", type=int, default=3)
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--json", help="also write every run to this JSON file")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a field of the default preset (repeatable), e.g. --set gamma=0.95",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    overrides = parse_overrides(args.set)
     layouts = args.layouts.split(",")
     jobs: list[tuple[str, tuple]] = []
     for layout in layouts:
-        jobs += [(f"solve {layout}", ("default", layout, args.env, s, args.budget))
+        jobs += [(f"solve {layout}", ("default", layout, args.env, s, args.budget, overrides))
                  for s in range(args.seeds)]  # fmt: skip
-    jobs += [("stability seed", ("stable", "seed", "ideal", s, args.stability_moves))
+    jobs += [("stability seed", ("stable", "seed", "ideal", s, args.stability_moves, overrides))
              for s in range(args.stability_seeds)]  # fmt: skip
     jobs += [("tutorial seed", ("seed", "seed", "ideal", s, args.budget))
              for s in range(args.tutorial_seeds)]  # fmt: skip
@@ -135,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{fmt(wl['median'], 2)} / {fmt(wl['p90'], 2)} / {fmt(wl['max'], 2)} |")  # fmt: skip
     for name, label in (("tutorial seed", "`--preset seed` on `seed`"),
                         ("sb3 seed", "SB3 DQN, tutorial's, on `seed`")):  # fmt: skip
-        runs = results[name]
+        runs = results.get(name)
         if runs:
             mv = spread([r["moves"] for r in runs])
             print(f"| {label} | ideal | {mv['solved']}/{len(runs)} | {fmt(mv['median'])} / "
@@ -143,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     for name, label in (("stability seed", f"default, kept going to {args.stability_moves:,}"),
                         ("sb3 seed", f"SB3 DQN, kept going to {args.budget:,}")):  # fmt: skip
-        runs = results[name]
+        runs = results.get(name)
         if not runs:
             continue
         final = sum(bool(r["final"]) for r in runs)

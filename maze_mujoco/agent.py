@@ -56,6 +56,16 @@ class AgentConfig:
     1 copies it outright, the tutorial's hard sync."""
     max_grad_norm: float | None = None
     """Clip each gradient step's norm to this (None: no clipping, the tutorial's)."""
+    action_gap: float = 0.0
+    """Advantage learning (Bellemare et al., 2016, "Increasing the Action Gap"): each target is
+    lowered by this times how far its action falls short of the best one at ``s`` under the
+    target network. The greedy policy stays optimal while the gap between the best move and
+    the rest widens, so small fit errors no longer flip it (0: the plain DQN target)."""
+    policy_average: float | None = None
+    """Act greedily with a moving average of the online network's weights (Polyak-Ruppert
+    averaging), this weight given to the online network after every gradient step: Adam never
+    stops stepping, and the average cancels that jitter (None: act with the online network,
+    the tutorial's)."""
     double_dqn: bool = False
     """Double DQN: the online network picks the next action, the target network values it."""
     epsilon_start: float = 1.0
@@ -207,6 +217,12 @@ class DQNAgent:
             self.target = build_network(self.spec)
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
+        self.average = None
+        """The averaged weights the greedy policy uses, if ``policy_average`` is set."""
+        if config.policy_average is not None:
+            self.average = build_network(self.spec)
+            self.average.load_state_dict(self.online.state_dict())
+            self.average.requires_grad_(False)
         # fused: one kernel for all the parameters, the fastest Adam for a network this small.
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.lr, fused=True)
         self.buffer = ReplayBuffer(config.buffer_size, tuple(self.spec["obs_shape"]))
@@ -225,10 +241,15 @@ class DQNAgent:
         """True once enough moves are stored for gradient steps."""
         return len(self.buffer) >= max(self.config.learning_starts, 1)
 
+    @property
+    def policy(self) -> torch.nn.Module:
+        """The network the greedy policy acts with: the average, or the online network."""
+        return self.online if self.average is None else self.average
+
     @torch.no_grad()
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """Q-values of the online network for one observation or a batch of them."""
-        return self.online(torch.as_tensor(np.asarray(obs, dtype=np.float32))).numpy()
+        """Q-values of the policy network for one observation or a batch of them."""
+        return self.policy(torch.as_tensor(np.asarray(obs, dtype=np.float32))).numpy()
 
     def act(self, obs: np.ndarray, greedy: bool = False) -> int:
         """An epsilon-greedy action (the greedy one if ``greedy``)."""
@@ -282,9 +303,19 @@ class DQNAgent:
             c.batch_size, self.rng, steps
         )
         with torch.no_grad():
-            next_q_target = self.target(next_obs)
+            if c.action_gap:  # one pass values both ends of every move
+                both = self.target(torch.cat((next_obs, obs), dim=1))
+                next_q_target, q_target = both[:, : c.batch_size], both[:, c.batch_size :]
+                # A move's shortfall from the best move at s, under the target network.
+                shortfall = q_target.max(dim=-1).values - q_target.gather(
+                    -1, action.unsqueeze(-1)
+                ).squeeze(-1)
+            else:
+                next_q_target = self.target(next_obs)
             if not c.double_dqn:
                 targets = td_target(reward, next_q_target.max(dim=-1).values, terminated, c.gamma)
+                if c.action_gap:
+                    targets = targets - c.action_gap * shortfall
         losses = []
         for i in range(steps):
             if c.double_dqn:  # the online network, as it is at this step, picks a'
@@ -292,6 +323,8 @@ class DQNAgent:
                     best = self.online(next_obs[i]).argmax(dim=1, keepdim=True)
                     next_q = next_q_target[i].gather(1, best).squeeze(1)
                     target = td_target(reward[i], next_q, terminated[i], c.gamma)
+                    if c.action_gap:
+                        target = target - c.action_gap * shortfall[i]
             else:
                 target = targets[i]
             q = self.online(obs[i]).gather(1, action[i].unsqueeze(1)).squeeze(1)
@@ -301,6 +334,11 @@ class DQNAgent:
             if c.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
             self.optimizer.step()
+            if self.average is not None:
+                with torch.no_grad():
+                    for avg, p in zip(self.average.parameters(), self.online.parameters(),
+                                      strict=True):  # fmt: skip
+                        avg.lerp_(p, c.policy_average)
             self.train_steps += 1
             losses.append(loss.detach())
             if between_steps is not None and i + 1 < steps:
@@ -312,6 +350,7 @@ class DQNAgent:
         return {
             "online": self.online.state_dict(),
             "target": self.target.state_dict(),
+            **({} if self.average is None else {"average": self.average.state_dict()}),
             "optimizer": self.optimizer.state_dict(),
             "buffer": self.buffer.state_dict(),
             "moves": self.moves,
@@ -323,6 +362,8 @@ class DQNAgent:
         """Restore a state saved by :meth:`state_dict` (raises on a network-shape mismatch)."""
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
+        if self.average is not None:
+            self.average.load_state_dict(state["average"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.buffer.load_state_dict(state["buffer"])
         self.moves = int(state["moves"])

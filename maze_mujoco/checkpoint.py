@@ -137,7 +137,7 @@ def network_spec_of(data: dict[str, Any]) -> dict[str, Any]:
 
 def check_resumable(data: dict[str, Any], source: str = "checkpoint") -> None:
     """Raise :class:`CheckpointError` unless training can continue from ``data``."""
-    if "optimizer" not in data["agent"]:
+    if "optimizer" not in data["agent"]:  # best.pt
         raise CheckpointError(
             f"{source} holds only a policy (the best weights); resume from {CHECKPOINT_NAME}"
         )

@@ -23,11 +23,13 @@ from maze_mujoco.observations import OBSERVATIONS
 class TrainConfig(AgentConfig):
     """Train the DQN to cross a treasure maze; writes a run folder (see --out).
 
-    Presets: --preset default (the fields' defaults below) is tuned for the physical sim, where
-    a move costs milliseconds of physics and a gradient step a fraction of one; --preset seed
-    is the tutorial's hyperparameters exactly (one gradient step per move from 1,000 stored
-    moves, sync every 500 moves, epsilon 1.0 -> 0.1 by 0.995 per gradient step, no Double DQN).
-    Flags given on the command line override the preset.
+    Presets: --preset default (the fields' defaults below) learns a policy that is optimal
+    from every cell and stays so: one-hot cells, gamma 0.9, random exploration, Double DQN,
+    4 gradient steps per move, and a moving average of the weights to act with. --preset seed
+    is the tutorial exactly: its normalised (row, col) input and its hyperparameters (one
+    gradient step per move from 1,000 stored moves, sync every 500 moves, epsilon 1.0 -> 0.1
+    by 0.995 per gradient step, gamma 0.99, no Double DQN, start on S). Flags given on the
+    command line override the preset.
     """
 
     preset: str = field(default="default", metadata={"choices": ("default", "seed")})
@@ -74,19 +76,30 @@ class TrainConfig(AgentConfig):
     simulate while the learner trains. Every env's move counts as a move (the budget, the
     gradient steps per move and the target sync all count them)."""
 
-    # The default preset: tuned on the ideal env (same transitions as the physical one).
+    # The default preset: optimal from every cell and staying so, measured over 40 seeds on
+    # the ideal env (same transitions as the physical one); see the README's Training section.
+    gamma: float = 0.9
+    """Discount factor: 0.9 widens the gaps between a cell's best move and the others (the
+    optimal policy is the same shortest path as at the tutorial's 0.99)."""
     lr: float = 3e-3
     """Adam learning rate."""
     learning_starts: int = 100
     """Stored moves before the first gradient step."""
     gradient_steps: int = 4
     """Gradient steps after every move once learning has started."""
-    target_sync_every: int = 50
-    """Moves between copies of the online network into the target network."""
+    target_sync_every: int = 20
+    """Moves between updates of the target network from the online one."""
     double_dqn: bool = True
     """Double DQN: the online network picks the next action, the target network values it."""
-    epsilon_decay: float = 0.995
-    """Factor applied to the exploration rate after every gradient step."""
+    epsilon_end: float = 1.0
+    """Floor of the exploration rate: 1 explores uniformly at random throughout. Q-learning
+    learns the greedy policy from any behaviour, and random moves try every move of every
+    cell, which the all-cells criterion needs; the greedy policy is what is evaluated."""
+    policy_average: float | None = 0.01
+    """Act greedily with a moving average of the online network's weights (Polyak-Ruppert
+    averaging), this weight given to the online network after every gradient step: Adam never
+    stops stepping, and the average cancels that jitter (None: act with the online network,
+    the tutorial's)."""
     loss: str = field(default="mse", metadata={"choices": LOSSES})
     """TD loss: mse (the tutorial's) or huber."""
     network: str = field(default="auto", metadata={"choices": NETWORKS})
@@ -131,6 +144,8 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--lr must be a positive number, got {cfg.lr}")
     if not 0.0 < cfg.target_tau <= 1.0:
         raise ValueError(f"--target-tau must be in (0, 1], got {cfg.target_tau}")
+    if cfg.policy_average is not None and not 0.0 < cfg.policy_average <= 1.0:
+        raise ValueError(f"--policy-average must be in (0, 1], got {cfg.policy_average}")
     if cfg.max_grad_norm is not None and not 0.0 < cfg.max_grad_norm < math.inf:
         raise ValueError(f"--max-grad-norm must be a positive number, got {cfg.max_grad_norm}")
 

@@ -96,7 +96,7 @@ def write_episode_outputs(run: Run) -> list[Path]:
     """
     assert run.run_dir is not None
     cfg, layout, run_dir = run.config, run.layout, run.run_dir
-    policy = Policy(run.agent.online, layout, cfg)
+    policy = Policy(run.agent.policy, layout, cfg)
     files: list[Path] = []
     properties = {"config": asdict(cfg)}
     if cfg.video:

@@ -110,7 +110,8 @@ def load_policy(checkpoint: str | os.PathLike, weights: str = "best") -> Policy:
     layout = dataclasses.replace(layout, name=data["layout"].get("name", layout.name))
     try:
         network = build_network(network_spec_of(data))
-        network.load_state_dict(data["agent"]["online"])
+        agent = data["agent"]  # best.pt: its policy; checkpoint.pt: the average, or online
+        network.load_state_dict(agent.get("policy") or agent.get("average") or agent["online"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"{file}: {load_error(err)}") from None
     network.eval()

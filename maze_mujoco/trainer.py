@@ -148,10 +148,10 @@ def start_run(cfg: TrainConfig, run_dir: Path | None = None, checkpoint: dict | 
 
 def checkpoint_payload(run: Run, policy_only: bool = False) -> dict[str, Any]:
     """The checkpoint of ``run``: agent, trainer counters, env RNG, config, layout, network;
-    with ``policy_only``, of the agent only the online network (what ``best.pt`` holds)."""
+    with ``policy_only``, of the agent only the network it acts with (what ``best.pt`` holds)."""
     state = run.state
     if policy_only:
-        agent: dict[str, Any] = {"online": run.agent.online.state_dict()}
+        agent: dict[str, Any] = {"policy": run.agent.policy.state_dict()}
         best = {"move": state.best_move, "share": state.best_share, "solved": state.best_solved}
         trainer: dict[str, Any] = {"best": best}
     else:
@@ -177,7 +177,7 @@ def save_run(run: Run) -> None:
 
 
 def save_best(run: Run) -> None:
-    """Write the online network as ``best.pt`` (a checkpoint that holds only the policy)."""
+    """Write the policy network as ``best.pt`` (a checkpoint that holds only the policy)."""
     if run.run_dir is not None:
         save_checkpoint(run.run_dir / BEST_NAME, checkpoint_payload(run, policy_only=True))
 

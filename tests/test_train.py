@@ -268,3 +268,49 @@ def test_train_py_is_a_thin_entry_point():
     assert "--preset {default,seed}" in result.stdout and "--env {physical,ideal}" in result.stdout
     assert "Gradient steps after every move" in result.stdout
     assert len((ROOT / "train.py").read_text().splitlines()) <= 6
+
+
+# --- solved from every cell, and staying solved --------------------------------------------
+
+
+def test_metrics_say_when_it_first_solved_and_whether_it_stayed(tmp_path):
+    out = tmp_path / "kept"
+    assert main(["--env", "ideal", "--out", str(out), "--keep-going", "--max-moves", "2500",
+                 *QUIET]) == 0  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["first_solved_at_move"] is not None and m["first_solved_at_move"] < 2500
+    assert m["moves_to_solve"] == m["first_solved_at_move"] and m["moves"] == 2500
+    assert 0.0 <= m["solved_share_after_first"] <= 1.0
+    every = m["eval"]["all_cells"]  # the final weights, always
+    assert m["solved"] == (every["optimal_rate"] == 1.0 and m["eval"]["start"]["optimal_rate"] == 1)
+    best = m["best"]
+    assert (
+        best["solved"] and best["move"] == m["first_solved_at_move"] and best["file"] == "best.pt"
+    )
+
+
+def test_evaluate_loads_the_best_weights_unless_told(tmp_path, capsys):
+    out = tmp_path / "best"
+    assert main(["--env", "ideal", "--out", str(out), "--keep-going", "--max-moves", "1500",
+                 *QUIET]) == 0  # fmt: skip
+    best = load_policy(out)
+    last = load_policy(out, weights="last")
+    assert best.source.endswith("best.pt") and last.source.endswith("checkpoint.pt")
+    data = load_checkpoint(out / "best.pt")
+    assert set(data["agent"]) == {"online"} and data["trainer"]["best"]["solved"]
+    for k, v in data["agent"]["online"].items():
+        assert torch.equal(v, best.network.state_dict()[k])
+    capsys.readouterr()
+    assert evaluate_main([str(out), "--env", "ideal", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["checkpoint"].endswith("best.pt")
+    assert evaluate_main([str(out), "--env", "ideal", "--json", "--weights", "last"]) == 0
+    assert json.loads(capsys.readouterr().out)["checkpoint"].endswith("checkpoint.pt")
+    rc = main(["--resume", str(out / "best.pt"), *QUIET])
+    assert rc == 2 and "holds only a policy" in capsys.readouterr().err
+
+
+def test_keep_going_keeps_the_final_policy_optimal_from_every_cell():
+    """Past solved, training on must not destroy the policy (the ideal env, a short run)."""
+    _, m = train(ideal(keep_going=True, max_moves=4_000, seed=1, eval_episodes=1))
+    assert m["first_solved_at_move"] is not None
+    assert m["solved"] and m["eval"]["all_cells"]["optimal_rate"] == 1.0

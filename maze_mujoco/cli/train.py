@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         if metrics["stopped"] == "interrupted":
             print(f"interrupted: checkpoint saved; continue with --resume {run.run_dir}")
             return interrupted_exit_code(caught)
-        policy = Policy(run.agent.online, run.layout, cfg)
+        policy = Policy(run.agent.policy, run.layout, cfg)
         print(summary(metrics, run.layout, policy.arrows()))
         try:
             for path in write_episode_outputs(run):
