@@ -8,8 +8,9 @@ Runs, in this order, each module's ``measure``/``compare``: the physics share of
 (``bench_env``), pure env stepping with 1 and 2 envs against two bare ``mj_step`` processes
 (``bench_vector``), moves and wall seconds to solve the physical ``seed`` maze against SB3's
 DQN (``bench_train``), then the video recorder (``bench_video``) and Rerun (``bench_recording``)
-overheads. Whatever renders runs last, after every forked worker has come and gone. Prints one
-markdown table, with the machine and its load, and writes it to ``benchmarks/RESULTS.md``.
+overheads. The spread of moves to solve over 40 seeds on three layouts, and stability, are
+``bench_solve.py``'s (about 45 minutes on 2 cores). Whatever renders runs last, after every
+forked worker has come and gone. Prints one markdown table, with the machine and its load, and writes it to ``benchmarks/RESULTS.md``.
 Needs the bench extra (``pip install -e .[bench]``) for the SB3 rows.
 """
 
@@ -249,8 +250,9 @@ def run(full: bool, echo=print) -> str:
         "",
         f"Training: physical `seed` maze, default preset, seeds 0-{p['seeds'] - 1}, budget "
         f"{BUDGET:,} moves; SB3 DQN with the tutorial's hyperparameters, seeds "
-        f"0-{p['sb3_seeds'] - 1}; solved = the greedy episode from S is optimal on the physical "
-        f"env. Training rate: the median of {p['rounds']} rounds of {p['train_moves']:,} moves.",
+        f"0-{p['sb3_seeds'] - 1}; solved = the greedy move is optimal from every free cell and "
+        f"the greedy episode from S is optimal on the physical env (`SolvedCheck`). "
+        f"Training rate: the median of {p['rounds']} rounds of {p['train_moves']:,} moves.",
     ]
     return "\n".join(lines) + "\n"
 

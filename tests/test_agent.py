@@ -257,3 +257,95 @@ def test_exploration_respects_epsilon():
 def test_bad_loss_is_rejected():
     with pytest.raises(ValueError, match="loss must be one of"):
         agent_for(AgentConfig(loss="l1"))
+
+
+# --- the levers of a stable learner ----------------------------------------------------------
+
+
+def filled(cfg: AgentConfig, seed: int = 0, moves: int = 80) -> DQNAgent:
+    agent = agent_for(cfg, seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(moves):
+        agent.buffer.add(rng.random(2), int(rng.integers(4)), float(rng.normal(0, 5)),
+                         rng.random(2), bool(rng.random() < 0.3))  # fmt: skip
+    return agent
+
+
+def test_the_policy_average_follows_the_online_network_by_its_weight():
+    cfg = AgentConfig(batch_size=8, policy_average=0.25, lr=1e-2)
+    agent = filled(cfg)
+    start = [p.clone() for p in agent.average.parameters()]
+    agent.learn(1)
+    for avg, before, online in zip(agent.average.parameters(), start, agent.online.parameters(),
+                                   strict=True):  # fmt: skip
+        torch.testing.assert_close(avg, before + 0.25 * (online - before))
+    obs = np.zeros(2, dtype=np.float32)
+    with torch.no_grad():
+        assert np.allclose(agent.q_values(obs), agent.average(torch.from_numpy(obs)).numpy())
+    assert agent.policy is agent.average and agent_for(AgentConfig()).policy is not None
+    other = agent_for(cfg, seed=1)
+    other.load_state_dict(agent.state_dict())
+    pairs = zip(other.average.parameters(), agent.average.parameters(), strict=True)
+    assert all(torch.equal(a, b) for a, b in pairs)
+
+
+def test_a_soft_target_update_moves_by_tau():
+    agent = filled(AgentConfig(batch_size=8, target_tau=0.1, lr=1e-2))
+    agent.learn(3)
+    before = [p.clone() for p in agent.target.parameters()]
+    agent.sync_target()
+    for tgt, old, online in zip(agent.target.parameters(), before, agent.online.parameters(),
+                                strict=True):  # fmt: skip
+        torch.testing.assert_close(tgt, old + 0.1 * (online - old))
+
+
+@pytest.mark.parametrize("clip", [None, 0.05])
+def test_gradient_clipping_bounds_the_gradient_norm(clip):
+    agent = filled(AgentConfig(batch_size=16, max_grad_norm=clip))
+    norms: list[float] = []
+    real = agent.optimizer.step
+
+    def spy():
+        grads = [p.grad for p in agent.online.parameters()]
+        norms.append(float(torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads]))))
+        real()
+
+    agent.optimizer.step = spy
+    agent.learn(5)
+    assert len(norms) == 5
+    if clip is None:
+        assert max(norms) > 0.05  # these batches' gradients are larger than the clip below
+    else:
+        assert max(norms) <= clip * (1 + 1e-4)
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_action_gap_lowers_the_targets_of_moves_short_of_the_best(double):
+    """Advantage learning: the target of (s, a) drops by alpha * (max_b Q(s, b) - Q(s, a))."""
+    cfg = AgentConfig(batch_size=4, lr=1e-9, action_gap=0.5, double_dqn=double, gamma=0.0)
+    agent = filled(cfg, moves=4)
+    agent.buffer.reward[:4] = 1.0
+    seen = {}
+    real = agent.optimizer.step
+
+    def spy():
+        seen["grad"] = [p.grad.clone() for p in agent.online.parameters()]
+        real()
+
+    agent.optimizer.step = spy
+    agent.rng = np.random.default_rng(5)
+    idx = np.random.default_rng(5).integers(0, 4, size=(1, 4))[0]
+    agent.learn(1)
+    obs = torch.from_numpy(agent.buffer.obs[idx])
+    action = torch.from_numpy(agent.buffer.action[idx])
+    with torch.no_grad():
+        q_t = agent.target(obs)
+        shortfall = q_t.max(1).values - q_t.gather(1, action.unsqueeze(1)).squeeze(1)
+    target = 1.0 - 0.5 * shortfall  # gamma 0: the reward, lowered by the shortfall
+    probe = build_network(agent.spec)
+    probe.load_state_dict(agent.online.state_dict())
+    # The gradient the agent took is the MSE gradient towards that target (lr ~ 0: unchanged).
+    q = probe(obs).gather(1, action.unsqueeze(1)).squeeze(1)
+    F.mse_loss(q, target).backward()
+    for ours, theirs in zip(seen["grad"], probe.parameters(), strict=True):
+        torch.testing.assert_close(ours, theirs.grad, rtol=1e-4, atol=1e-6)

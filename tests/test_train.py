@@ -152,8 +152,8 @@ def test_checkpoint_round_trip(ideal_run):
     assert policy.layout.grid == load_layout("seed").grid and policy.config.env == "ideal"
     q = policy(policy.observe(policy.layout.start))
     assert q.shape == (4,) and q.dtype == np.float32
-    online = data["agent"]["online"]
-    assert all(torch.equal(v, policy.network.state_dict()[k]) for k, v in online.items())
+    acting = data["agent"]["average"]  # the default preset acts with the averaged weights
+    assert all(torch.equal(v, policy.network.state_dict()[k]) for k, v in acting.items())
     cell = policy.layout.start
     for _ in range(policy.layout.optimal_moves):  # the solved policy walks the optimal path
         cell = policy.layout.move(cell, policy.action(policy.observe(cell)))
@@ -297,8 +297,8 @@ def test_evaluate_loads_the_best_weights_unless_told(tmp_path, capsys):
     last = load_policy(out, weights="last")
     assert best.source.endswith("best.pt") and last.source.endswith("checkpoint.pt")
     data = load_checkpoint(out / "best.pt")
-    assert set(data["agent"]) == {"online"} and data["trainer"]["best"]["solved"]
-    for k, v in data["agent"]["online"].items():
+    assert set(data["agent"]) == {"policy"} and data["trainer"]["best"]["solved"]
+    for k, v in data["agent"]["policy"].items():
         assert torch.equal(v, best.network.state_dict()[k])
     capsys.readouterr()
     assert evaluate_main([str(out), "--env", "ideal", "--json"]) == 0
