@@ -10,7 +10,8 @@ Runs, in this order, each module's ``measure``/``compare``: the physics share of
 DQN (``bench_train``), then the video recorder (``bench_video``) and Rerun (``bench_recording``)
 overheads. The spread of moves to solve over 40 seeds on three layouts, and stability, are
 ``bench_solve.py``'s (about 45 minutes on 2 cores). Whatever renders runs last, after every
-forked worker has come and gone. Prints one markdown table, with the machine and its load, and writes it to ``benchmarks/RESULTS.md``.
+forked worker has come and gone. Prints one markdown table, with the machine and its load,
+and writes it to ``benchmarks/RESULTS.md``.
 Needs the bench extra (``pip install -e .[bench]``) for the SB3 rows.
 """
 
