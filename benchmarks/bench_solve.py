@@ -183,8 +183,11 @@ def main(argv: list[str] | None = None) -> int:
         final = sum(bool(r["final"]) for r in runs)
         shares = [r["share_after"] for r in runs if r["share_after"] is not None]
         share = f"{statistics.mean(shares):.3f} (min {min(shares):.3f})" if shares else "-"
-        print(f"stability, {label} on `seed` (ideal): final weights solved {final}/{len(runs)}; "
-              f"share of checks after the first solve still solved: {share}")  # fmt: skip
+        mv = spread([r["moves"] for r in runs])
+        print(f"stability, {label} on `seed` (ideal): first solved {mv['solved']}/{len(runs)} "
+              f"(moves median {fmt(mv['median'])}, max {fmt(mv['max'])}); final weights solved "
+              f"{final}/{len(runs)}; share of checks after the first solve still solved: "
+              f"{share}")  # fmt: skip
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump({"args": vars(args), "elapsed": elapsed, "runs": results}, f, indent=2)

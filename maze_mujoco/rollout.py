@@ -89,7 +89,8 @@ def outcome_of(
 class Step:
     """One move: the observation it was picked from, what it did, and how the episode stands."""
 
-    obs: np.ndarray
+    obs: np.ndarray | None
+    """The observation the move was picked from (None where the caller keeps it)."""
     action: int
     reward: float
     next_obs: np.ndarray
@@ -102,8 +103,8 @@ class Step:
     """How the episode ended with this move (see :data:`OUTCOMES`), None if it goes on."""
 
 
-def step_env(env: gym.Env, obs: np.ndarray, action: int) -> Step:
-    """Take move ``action`` (picked from ``obs``) on ``env``: the step as a :class:`Step`."""
+def step_env(env: gym.Env, obs: np.ndarray | None, action: int) -> Step:
+    """Take move ``action`` (picked from ``obs``, which the step only carries) on ``env``."""
     next_obs, reward, terminated, truncated, info = env.step(action)
     cell = (int(info["cell"][0]), int(info["cell"][1]))
     layout = env.unwrapped.layout

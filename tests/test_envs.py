@@ -219,3 +219,38 @@ def test_layout_text_map_works_in_every_env():
         env = gym.make(env_id, layout=text)
         env.reset(seed=0)
         assert _inner(env).unwrapped.layout.grid == load_layout(text).grid
+
+
+@pytest.mark.parametrize("obs", ["onehot", "twohot"])
+@pytest.mark.parametrize("env_id", ENV_IDS[1:])
+def test_every_observation_kind_passes_both_checkers(env_id, obs):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = _inner(gym.make(env_id, layout="walls", obs=obs))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        check_env(env, skip_render_check=True)
+        sb3_checker.check_env(env, warn=True)
+    layout = env.unwrapped.layout
+    first, _ = env.reset(seed=0, options={"start_cell": (2, 1)})
+    observe = env.get_wrapper_attr("observe")
+    assert env.observation_space.contains(first) and np.array_equal(first, observe((2, 1)))
+    assert observe.cell(first) == (2, 1) and first.sum() == (1 if obs == "onehot" else 2)
+    assert first.shape == ((layout.n_rows * layout.n_cols,) if obs == "onehot"
+                           else (layout.n_rows + layout.n_cols,))  # fmt: skip
+    env.close()
+
+
+def test_observations_are_exact_per_cell():
+    from maze_mujoco.observations import CellObservation
+
+    layout = load_layout("corridor")  # 3 x 9
+    for kind in ("xy", "onehot", "twohot"):
+        observe = CellObservation(layout, kind)
+        seen = {observe(c).tobytes() for c in layout.free_cells}
+        assert len(seen) == len(layout.free_cells)  # every cell its own observation
+        assert all(observe.cell(observe(c)) == c for c in layout.free_cells)
+    assert CellObservation(layout, "onehot")((1, 3)).argmax() == 1 * 9 + 3
+    two = CellObservation(layout, "twohot")((2, 7))
+    assert two[2] == two[3 + 7] == 1 and two.sum() == 2
+    with pytest.raises(ValueError, match="obs must be one of"):
+        CellObservation(layout, "pixels")
