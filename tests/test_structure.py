@@ -27,6 +27,7 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("training", {"maze_mujoco.trainer"}),
     ("leaves", {"maze_mujoco.video", "maze_mujoco.recording"}),
     ("experiment", {"maze_mujoco.experiment"}),
+    ("sweep", {"maze_mujoco.sweep"}),
     ("cli", {"maze_mujoco.cli"}),  # and every maze_mujoco.cli.* module
 ]
 """The pipeline, bottom first: a module may import only from its own layer or below."""
@@ -156,10 +157,22 @@ def test_no_private_attribute_is_reached_across_modules():
     assert offenders == []
 
 
+OPTIONAL = {"ray": "sweep", "matplotlib": "sweep"}
+"""Imports the package makes only in the modules of an extra (a sweep): never for train.py."""
+
+
 def _declared(extra: str | None = None) -> set[str]:
     tomllib = pytest.importorskip("tomllib")
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    specs = project["dependencies"] + (project["optional-dependencies"][extra] if extra else [])
+    extras = project["optional-dependencies"]
+    specs = list(project["dependencies"])
+    pending = [extra] if extra else []
+    while pending:  # an extra may name others: "maze-mujoco[sweep]"
+        for spec in extras[pending.pop()]:
+            if spec.startswith("maze-mujoco["):
+                pending += spec[len("maze-mujoco[") : -1].split(",")
+            else:
+                specs.append(spec)
     names = set()
     for spec in specs:
         name = spec.split(";")[0]
@@ -187,7 +200,8 @@ def third_party_imports(folder: Path) -> dict[str, str]:
     ("folder", "extra"), [("maze_mujoco", None), ("tests", "test"), ("benchmarks", "bench")]
 )
 def test_every_import_is_declared_in_pyproject(folder, extra):
-    declared = _declared(extra)
+    declared = _declared(extra) | ({*OPTIONAL} if folder == "maze_mujoco" else set())
+    assert {*OPTIONAL} <= _declared("sweep")
     missing = {d: where for d, where in third_party_imports(ROOT / folder).items()
                if d not in declared}  # fmt: skip
     assert missing == {}
@@ -201,3 +215,12 @@ def test_the_exported_names_import():
 
     for name in maze_mujoco.__all__:
         assert hasattr(maze_mujoco, name), name
+
+
+def test_optional_packages_stay_in_their_modules_and_out_of_train_py():
+    for name, path in MODULES.items():
+        for imported, line in imports_of(path):
+            if imported.split(".")[0] in OPTIONAL:
+                assert name in ("maze_mujoco.sweep", "maze_mujoco.cli.sweep"), f"{name}:{line}"
+    code = "import sys, maze_mujoco.cli.train; assert 'ray' not in sys.modules"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "render": ("maze_mujoco.cli.render", "render episodes of a checkpoint to an mp4 video"),
     "record": ("maze_mujoco.cli.record", "record episodes to a Rerun .rrd file"),
     "export-scene": ("maze_mujoco.cli.scene", "write a layout's scene as a standalone MJCF"),
+    "sweep": ("maze_mujoco.cli.sweep", "train a grid of seeds, layouts and settings on Ray"),
 }
 
 
