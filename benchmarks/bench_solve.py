@@ -16,55 +16,62 @@ free cell, and the greedy episode from S optimal on the trained env):
 - **the tutorial** (``--preset seed``) under the same rule, and Stable-Baselines3's DQN with
   the tutorial's hyperparameters on the tutorial's ``(row, col)``, kept going to the budget.
 
-Runs go to ``--jobs`` processes at once (default: this machine's cores), so wall seconds are
-those of a run sharing the machine with ``jobs - 1`` others; moves do not depend on it.
+Each group runs as a sweep (``maze_mujoco.sweep``) on a local Ray with ``--jobs`` CPUs
+(default: this machine's cores), so wall seconds are those of a run sharing the machine with
+``jobs - 1`` others; moves do not depend on it. Each sweep's wall time is printed against the
+serial sum of its trials' own wall times. SB3 runs in this process, after the sweeps.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import statistics
 import sys
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 
-def one_run(
-    kind: str, layout: str, env: str, seed: int, budget: int, overrides: dict | None = None
-) -> dict[str, Any]:
-    """One training run: ``default``, ``seed`` (presets), ``stable`` (default, kept going) or
-    ``sb3``; what it reports about solving. ``overrides`` change the default preset's fields."""
+def sb3_run(seed: int, budget: int) -> dict[str, Any]:
+    """One SB3 DQN run with the tutorial's hyperparameters, kept going to the budget."""
     import torch
+    from bench_train import run_sb3
 
     torch.set_num_threads(1)
-    if kind == "sb3":
-        from bench_train import run_sb3
+    r = run_sb3("ideal", "seed", seed, budget, keep_going=True)
+    return {"seed": seed, "moves": r["moves"], "wall": r["wall"], "final": r["final"],
+            "share_after": r["share_after"]}  # fmt: skip
 
-        r = run_sb3(env, layout, seed, budget, keep_going=True)
-        return {"moves": r["moves"], "wall": r["wall"], "final": r["final"],
-                "share_after": r["share_after"]}  # fmt: skip
-    from maze_mujoco.config import preset_config
-    from maze_mujoco.trainer import train
 
-    preset = "seed" if kind == "seed" else "default"
-    extra = {} if kind == "seed" else dict(overrides or {})
-    cfg = preset_config(preset, env=env, layout=layout, seed=seed, max_moves=budget,
-                        keep_going=kind == "stable", progress=False, eval_episodes=1,
-                        **extra)  # fmt: skip
-    _, m = train(cfg)
-    return {
-        "moves": m["first_solved_at_move"],
-        "wall": m["wall_seconds_to_solve"],
-        "final": m["solved"],
-        "share_after": m["solved_share_after_first"],
-        "all_cells_final": m["eval"]["all_cells"]["optimal_rate"],
-    }
+def sweep_group(
+    name: str,
+    preset: str,
+    env: str,
+    layout: str,
+    seeds: list[int],
+    fields: dict[str, Any],
+    root: Path,
+) -> tuple[list[dict[str, Any]], float]:
+    """One group of trials as a sweep on the running Ray; its runs and the sweep's wall s."""
+    from maze_mujoco.sweep import plan, run_sweep
+
+    sweep = plan(seeds, [layout], {k: [v] for k, v in fields.items()}, preset=preset, env=env)
+    out = root / name.replace(" ", "-")
+    result = run_sweep(sweep, out, echo=lambda line: print(f"{name}: {line}", file=sys.stderr))
+    runs = []
+    for trial in sweep.trials:
+        m = json.loads((out / "runs" / trial.name / "metrics.json").read_text())
+        runs.append({
+            "seed": trial.seed, "moves": m["first_solved_at_move"],
+            "wall": m["wall_seconds_to_solve"], "final": m["solved"],
+            "share_after": m["solved_share_after_first"], "own_wall": m["wall_seconds"],
+        })  # fmt: skip
+    return runs, result.wall_seconds
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -129,27 +136,45 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     overrides = parse_overrides(args.set)
     layouts = args.layouts.split(",")
-    jobs: list[tuple[str, tuple]] = []
-    for layout in layouts:
-        jobs += [(f"solve {layout}", ("default", layout, args.env, s, args.budget, overrides))
-                 for s in range(args.seeds)]  # fmt: skip
-    jobs += [("stability seed", ("stable", "seed", "ideal", s, args.stability_moves, overrides))
-             for s in range(args.stability_seeds)]  # fmt: skip
-    jobs += [("tutorial seed", ("seed", "seed", "ideal", s, args.budget))
-             for s in range(args.tutorial_seeds)]  # fmt: skip
-    jobs += [("sb3 seed", ("sb3", "seed", "ideal", s, args.budget)) for s in range(args.sb3_seeds)]
+    import ray
+
+    ray.init(num_cpus=args.jobs, include_dashboard=False, logging_level="ERROR")
     start = time.perf_counter()
-    results: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in jobs}
-    with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures = [(name, a, pool.submit(one_run, *a)) for name, a in jobs]
-        for i, (name, a, future) in enumerate(futures, 1):
-            r = future.result()
-            results[name].append({"seed": a[3], **r})
-            print(f"[{i}/{len(jobs)}] {name} seed {a[3]}: moves {r['moves']} final {r['final']}",
-                  file=sys.stderr, flush=True)  # fmt: skip
+    results: dict[str, list[dict[str, Any]]] = {}
+    sweep_wall: dict[str, float] = {}
+    quick = {"eval_episodes": 1}
+    groups = [
+        (
+            f"solve {layout}",
+            "default",
+            args.env,
+            layout,
+            args.seeds,
+            {**overrides, **quick, "max_moves": args.budget},
+        )
+        for layout in layouts
+    ]
+    groups += [("stability seed", "default", "ideal", "seed", args.stability_seeds,
+                {**overrides, **quick, "max_moves": args.stability_moves, "keep_going": True}),
+               ("tutorial seed", "seed", "ideal", "seed", args.tutorial_seeds,
+                {**quick, "max_moves": args.budget})]  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, preset, env, layout, n, fields in groups:
+            if n:
+                results[name], sweep_wall[name] = sweep_group(
+                    name, preset, env, layout, list(range(n)), fields, Path(tmp)
+                )
+    ray.shutdown()
+    results["sb3 seed"] = [sb3_run(s, args.budget) for s in range(args.sb3_seeds)]
     elapsed = time.perf_counter() - start
 
-    print(f"\n{args.jobs} jobs at once, {elapsed:.0f} s in all; budget {args.budget:,} moves\n")
+    print(f"\n{args.jobs} trials at once on a local Ray, {elapsed:.0f} s in all; budget "
+          f"{args.budget:,} moves\n")  # fmt: skip
+    for name, wall in sweep_wall.items():
+        own = sum(r["own_wall"] for r in results[name])
+        print(f"- sweep `{name}`: {wall:.0f} s of wall time for {own:.0f} s of its trials' own "
+              f"wall time one after another ({own / wall:.2f}x)")  # fmt: skip
+    print()
     print(
         "| group | env | solved | moves to solve (median / p90 / max) | max / median "
         "| wall s (median / p90 / max) |"
