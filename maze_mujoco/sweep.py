@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import itertools
+import json
 import os
 import statistics
 import time
@@ -130,6 +132,15 @@ class Trial:
         return " ".join(parts)
 
 
+def trial_name(layout: str, preset: str, env: str, values: dict[str, Any], seed: int) -> str:
+    """A trial's name from what it runs, so a resumed sweep finds its trials by content: the
+    layout's name, a hash of the configuration, the seed (``seed-3f9a1c02-seed7``)."""
+    key = json.dumps([layout, preset, env, sorted(values.items())], default=str)
+    digest = hashlib.sha1(key.encode()).hexdigest()[:8]
+    name = "".join(ch if ch.isalnum() else "_" for ch in load_layout(layout).name)[:24]
+    return f"{name}-{digest}-seed{seed}"
+
+
 @dataclass(frozen=True)
 class SweepPlan:
     """What a sweep runs: the trials and the settings they share."""
@@ -178,11 +189,9 @@ def plan(
     keys = list(grid)
     trials = []
     combos = list(itertools.product(*(grid[k] for k in keys)))
-    width = len(str(len(layouts) * len(combos) * len(seeds)))
     for layout, combo, seed in itertools.product(layouts, combos, seeds):
         values = dict(zip(keys, combo, strict=True))
-        name = f"t{len(trials):0{width}d}-seed{seed}"
-        trials.append(Trial(name=name, seed=seed, layout=layout, values=values))
+        trials.append(Trial(trial_name(layout, preset, env, values, seed), seed, layout, values))
     sweep = SweepPlan(tuple(trials), grid, preset, env, video, record, cpus_per_trial)
     for trial in trials:
         try:
