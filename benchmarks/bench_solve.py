@@ -182,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     print("| --- | --- | --- | --- | --- | --- |")
     seed_median = None
     for layout in layouts:
-        runs = results[f"solve {layout}"]
+        runs = results.get(f"solve {layout}")
+        if not runs:
+            continue
         mv, wl = spread([r["moves"] for r in runs]), spread([r["wall"] for r in runs])
         seed_median = mv["median"] if layout == "seed" else seed_median
         worst = "-" if not mv["median"] else f"{mv['max'] / mv['median']:.2f}"

@@ -21,6 +21,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import logging
 import os
 import statistics
 import time
@@ -366,6 +367,16 @@ def last_line(error: BaseException | str | None) -> str:
     return (lines[-1] if lines else text)[:300]
 
 
+def trial_error(trial: Any) -> str | None:
+    """A failed Tune trial's error text: the driver's copy (written as the trial fails, before
+    it is synced to the storage path), else the stored one."""
+    path = trial.error_file
+    if path and Path(path).is_file():
+        return Path(path).read_text(encoding="utf-8", errors="replace")
+    error = trial.get_error()
+    return None if error is None else str(error)
+
+
 @dataclass
 class SweepResult:
     """What a sweep did."""
@@ -431,9 +442,10 @@ def run_sweep(
 
         def on_trial_error(self, iteration, trials, trial, **info):
             t = by_name[trial.config["trial"]["name"]]
-            why = last_line(trial.get_error())
+            why = last_line(trial_error(trial))
             results.add(result_row(t, plan_, None, f"error: {why}"))
-            failed.append(f"{t.name} ({t.group}, seed {t.seed}): {why}")
+            failed.append(f"{t.name} ({t.group}, seed {t.seed}): {why} "
+                          f"(traceback: {out / 'tune' / t.name / 'error.txt'})")  # fmt: skip
             counts["running"] -= 1
             counts["failed"] += 1
             counts["done"] += 1
@@ -454,6 +466,9 @@ def run_sweep(
         if address:
             ray.init(address=address, **kwargs)
         else:
+            # Ray starts workers at nice 15, below everything else; in a local sweep the
+            # trials are the work, so they run at this process's priority.
+            os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, **kwargs)
     ray_start = time.perf_counter() - started
     echo(f"ray: {'connected to ' + address if address else 'local'} in {ray_start:.1f} s, "
@@ -461,6 +476,11 @@ def run_sweep(
          + (f", {len(done)} finished before" if done else ""))  # fmt: skip
     interrupted = False
     t0 = time.perf_counter()
+    # Tune logs every failed trial's traceback: the failure list says it in one line, and the
+    # whole traceback stays in DIR/tune/<trial>/error.txt.
+    tune_log = logging.getLogger("ray.tune")
+    level = tune_log.level
+    tune_log.setLevel(logging.CRITICAL)
     try:
         if todo:
             space = {"trial": tune.grid_search([
@@ -470,6 +490,9 @@ def run_sweep(
                 tune.with_resources(trainable, {"cpu": plan_.cpus_per_trial}),
                 param_space=space,
                 tune_config=tune.TuneConfig(
+                    # One worker process per CPU for the whole sweep: a trial of a few seconds
+                    # would otherwise spend as long importing torch and MuJoCo again.
+                    reuse_actors=True,
                     trial_name_creator=lambda trial: trial.config["trial"]["name"],
                     trial_dirname_creator=lambda trial: trial.config["trial"]["name"],
                 ),
@@ -483,6 +506,7 @@ def run_sweep(
         interrupted = True
     finally:
         wall = time.perf_counter() - t0
+        tune_log.setLevel(level)
         if ours:
             ray.shutdown()
     rows = results.rows

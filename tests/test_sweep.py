@@ -89,7 +89,7 @@ def test_a_local_sweep_gives_complete_results_and_resumes(tmp_path, capsys):
         assert (out / "runs" / r["trial"] / "metrics.json").is_file()
         assert float(r["wall_seconds"]) > 0 and r["all_cells_optimal_rate"] != ""
     summary = (out / "summary.md").read_text()
-    assert "| seed buffer_size=20000 | 2 | 0 |" in summary
+    assert "| seed max_moves=150 buffer_size=20000 | 2 | 0 |" in summary
     assert (out / "moves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     stamps = {r["trial"]: (out / "runs" / r["trial"] / "metrics.json").stat().st_mtime_ns
