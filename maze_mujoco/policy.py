@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
@@ -36,6 +36,15 @@ Encoder = Callable[[Cell], np.ndarray]
 WEIGHTS = ("best", "last")
 """Which weights of a run folder a policy loads: the best evaluation's (``best.pt``, where the
 run has one) or the last state's (``checkpoint.pt``)."""
+
+
+@dataclass
+class WeightsChoice:
+    """Which weights of a run folder to load."""
+
+    weights: str = field(default="best", metadata={"choices": WEIGHTS})
+    """Which weights of a run folder: best (best.pt, the best evaluation during training, where
+    the run has one) or last (checkpoint.pt, the final state)."""
 
 
 def q_table(q_fn: QFunction, layout: Layout, encode: Encoder) -> dict[Cell, np.ndarray]:

@@ -102,3 +102,27 @@ def test_a_local_sweep_gives_complete_results_and_resumes(tmp_path, capsys):
         assert (out / "runs" / name / "metrics.json").stat().st_mtime_ns == stamp
     assert cli.main(args) == 2  # without --resume, an existing sweep is never overwritten
     assert "use --resume" in capsys.readouterr().err
+
+
+def test_ctrl_c_keeps_the_finished_rows_and_says_how_to_resume(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "stopped"
+    args = [sys.executable, "-m", "maze_mujoco.cli", "sweep", "--seeds", "0-5", "--env", "ideal",
+            "--grid", "max_moves=200,20000", "--grid", "keep_going=true",
+            "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and not (
+        (out / "results.csv").is_file() and len(rows(out)) >= 2
+    ):
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    kept = rows(out)
+    assert 2 <= len(kept) < 12 and all(r["status"] == "ok" for r in kept)
+    assert "--resume" in stdout and f"--out {out}" in stdout and "Traceback" not in stdout

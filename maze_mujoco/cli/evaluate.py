@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 from maze_mujoco.cli.args import config_from_args, config_parser
 from maze_mujoco.envs import ENV_IDS, make_env
 from maze_mujoco.evaluation import evaluate, summary
-from maze_mujoco.policy import WEIGHTS, load_policy
+from maze_mujoco.policy import WeightsChoice, load_policy
 
 
 @dataclass
-class EvaluateConfig:
+class EvaluateConfig(WeightsChoice):
     """Evaluate a checkpoint's greedy policy and print it as arrows over the maze."""
 
     env: str | None = field(default=None, metadata={"choices": tuple(ENV_IDS)})
@@ -22,9 +22,6 @@ class EvaluateConfig:
     """Greedy episodes from the start."""
     json: bool = False
     """Print the evaluation as JSON instead of text."""
-    weights: str = field(default="best", metadata={"choices": WEIGHTS})
-    """Which weights of a run folder: best (best.pt, the best evaluation during training, where
-    the run has one) or last (checkpoint.pt, the final state)."""
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from maze_mujoco.cli.args import check_output_file, config_from_args, config_parser
 from maze_mujoco.layout import MAX_EPISODE_MOVES, load_layout
-from maze_mujoco.policy import WEIGHTS, load_policy
+from maze_mujoco.policy import WeightsChoice, load_policy
 from maze_mujoco.recording import CAMERA_FPS, record_episodes
 
 
 @dataclass
-class RecordConfig:
+class RecordConfig(WeightsChoice):
     """Record episodes of a checkpoint's policy (or random moves without one) to a Rerun file.
 
     Open the file with `rerun FILE`.
@@ -33,9 +33,6 @@ class RecordConfig:
     """Camera frames per second of sim time."""
     max_moves: int = MAX_EPISODE_MOVES
     """Moves before an episode stops."""
-    weights: str = field(default="best", metadata={"choices": WEIGHTS})
-    """Which weights of a run folder: best (best.pt, the best evaluation during training, where
-    the run has one) or last (checkpoint.pt, the final state)."""
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:

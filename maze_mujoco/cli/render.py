@@ -8,13 +8,13 @@ from dataclasses import dataclass, field
 from maze_mujoco.cli.args import check_output_file, config_from_args, config_parser
 from maze_mujoco.gl import check_gl
 from maze_mujoco.layout import MAX_EPISODE_MOVES, load_layout
-from maze_mujoco.policy import WEIGHTS, load_policy
+from maze_mujoco.policy import WeightsChoice, load_policy
 from maze_mujoco.scene import CAMERAS
 from maze_mujoco.video import DEFAULT_FPS, DEFAULT_HEIGHT, DEFAULT_WIDTH, write_episode_video
 
 
 @dataclass
-class RenderConfig:
+class RenderConfig(WeightsChoice):
     """Render episodes of a checkpoint's greedy policy (or of random moves) to an mp4 video."""
 
     camera: str = field(default="top", metadata={"choices": CAMERAS})
@@ -36,9 +36,6 @@ class RenderConfig:
     checkpoint drives the maze it was trained on."""
     caption: bool = True
     """Draw the move, action, reward and return on the frames."""
-    weights: str = field(default="best", metadata={"choices": WEIGHTS})
-    """Which weights of a run folder: best (best.pt, the best evaluation during training, where
-    the run has one) or last (checkpoint.pt, the final state)."""
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
