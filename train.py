@@ -1,5 +1,5 @@
 """Train the DQN on a treasure maze: ``python train.py --help``."""
 
-from maze_mujoco.cli.train import main
+from maze_mujoco.cli import train_script
 
-raise SystemExit(main())
+raise SystemExit(train_script())

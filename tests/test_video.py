@@ -349,3 +349,13 @@ def test_a_stuck_robot_is_labelled_stuck_not_a_move_limit(tmp_path):
     env = make_grid_env("tiny", controller=MoveController(timeout=0.05))
     stats = write_episode_video(env, lambda obs: 1, tmp_path / "stuck.mp4", **SMALL)
     assert [e.outcome for e in stats.episodes] == ["stuck"]
+
+
+def test_train_py_with_a_bad_gl_backend_gives_advice_not_a_traceback(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    result = subprocess.run(
+        [sys.executable, str(root / "train.py"), "--out", str(tmp_path / "never")],
+        env={**os.environ, "MUJOCO_GL": "bogus"}, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2 and "MUJOCO_GL='bogus'" in result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "never").exists()

@@ -53,8 +53,17 @@ def main(argv: list[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         print(f"maze-mujoco: unknown command {name!r}\nusage: {usage}", file=sys.stderr)
         return 2
-    prog = f"maze-mujoco {name}"
+    return run_command(name, rest, f"maze-mujoco {name}")
+
+
+def train_script() -> int:
+    """``python train.py``: the train command under the script's name."""
+    return run_command("train", sys.argv[1:], "train.py")
+
+
+def run_command(name: str, argv: list[str], prog: str) -> int:
+    """Run subcommand ``name`` on ``argv`` as ``prog`` (``train.py`` calls it too)."""
     module = load_command(SUBCOMMANDS[name][0], prog)
     if module is None:
         return 2
-    return int(module.main(rest, prog=prog) or 0)
+    return int(module.main(argv, prog=prog) or 0)
