@@ -30,24 +30,6 @@ RETURN_WINDOW = 20
 """Episodes in the recent-return average shown in the progress bar and its status word."""
 
 
-def grid_path(layout: Layout, policy: dict[Cell, int], start: Cell, limit: int) -> list[Cell]:
-    """Cells visited following ``policy`` on the pure grid model, at most ``limit`` moves."""
-    path = [start]
-    cell = start
-    for _ in range(limit):
-        if layout.is_terminal(cell):
-            break
-        cell = layout.move(cell, policy[cell])
-        path.append(cell)
-    return path
-
-
-def predicts_optimal(layout: Layout, policy: dict[Cell, int]) -> bool:
-    """True if ``policy`` on the grid model reaches the treasure from S in the optimal moves."""
-    path = grid_path(layout, policy, layout.start, layout.optimal_moves)
-    return path[-1] == layout.treasure
-
-
 def greedy_episode(env: gym.Env, q_fn: QFunction, start: Cell | None = None) -> Episode:
     """Run the greedy policy on ``env`` from ``start`` (default S) until the episode ends."""
     return run_episode(env, greedy(q_fn), options=None if start is None else {"start_cell": start})

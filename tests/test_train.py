@@ -16,7 +16,7 @@ from maze_mujoco.checkpoint import CheckpointError, load_checkpoint
 from maze_mujoco.cli.evaluate import main as evaluate_main
 from maze_mujoco.cli.train import main
 from maze_mujoco.config import PRESETS, TrainConfig, preset_config
-from maze_mujoco.evaluation import grid_path, predicts_optimal, progress_word
+from maze_mujoco.evaluation import optimal_share, progress_word
 from maze_mujoco.layout import load_layout
 from maze_mujoco.observations import CellObservation
 from maze_mujoco.policy import load_policy
@@ -42,15 +42,14 @@ def ideal_run(tmp_path_factory) -> Path:
 # --- pure pieces ---------------------------------------------------------------------------
 
 
-def test_the_bfs_policy_is_predicted_optimal():
-    layout = load_layout("seed")
+def test_the_bfs_policy_is_optimal_on_every_cell():
+    layout = load_layout("maze7")
     best = {c: layout.optimal_actions(c)[0] for c in layout.free_cells}
-    assert predicts_optimal(layout, best)
-    path = grid_path(layout, best, layout.start, 100)
-    assert path[-1] == layout.treasure and len(path) - 1 == layout.optimal_moves
+    assert optimal_share(best, layout) == 1.0
     always_up = dict.fromkeys(layout.free_cells, 0)
-    assert not predicts_optimal(layout, always_up)
-    assert len(grid_path(layout, always_up, layout.start, 7)) == 8  # stuck, stops at the limit
+    share = optimal_share(always_up, layout)
+    expected = sum(0 in layout.optimal_actions(c) for c in layout.solvable_cells)
+    assert share == expected / len(layout.solvable_cells) < 1.0
 
 
 def test_progress_words_follow_the_returns():
