@@ -75,28 +75,15 @@ def sweep_group(
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``FIELD=VALUE`` pairs as typed config fields (a bad name or value exits with one line)."""
-    import dataclasses
-    import typing
+    """``FIELD=VALUE`` pairs as typed config fields, by the sweep's own grid parser (a bad
+    name or value exits with one line)."""
+    from maze_mujoco.sweep import parse_grid
 
-    from maze_mujoco.config import TrainConfig
-
-    hints = typing.get_type_hints(TrainConfig)
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    out: dict[str, Any] = {}
-    for item in items:
-        name, _, text = item.partition("=")
-        if name not in names:
-            raise SystemExit(f"bench_solve.py: error: --set {item}: no field {name!r}")
-        kind = hints[name]
-        if text.lower() == "none":
-            out[name] = None
-        elif kind is bool or kind == "bool":
-            out[name] = text.lower() in ("1", "true", "yes")
-        else:
-            base = [a for a in typing.get_args(kind) if a is not type(None)]
-            out[name] = (base[0] if base else kind)(text)
-    return out
+    try:
+        grid = parse_grid(items)
+    except ValueError as err:
+        raise SystemExit(f"bench_solve.py: error: {str(err).replace('--grid', '--set')}") from None
+    return {key: values[-1] for key, values in grid.items()}
 
 
 def spread(values: list[float | None]) -> dict[str, Any]:

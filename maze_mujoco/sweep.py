@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
 import logging
@@ -238,13 +239,11 @@ class ResultsFile:
             {k: str(v) for k, v in row.items()}
         ]
         self.rows.sort(key=lambda r: r["trial"])
-        lines = [",".join(self.fields)]
-        lines += [",".join(_csv_cell(r.get(k, "")) for k in self.fields) for r in self.rows]
-        atomic_write_text(self.path, "\n".join(lines) + "\n")
-
-
-def _csv_cell(text: str) -> str:
-    return f'"{text.replace(chr(34), chr(34) * 2)}"' if any(c in text for c in ',"\n') else text
+        text = io.StringIO()
+        writer = csv.DictWriter(text, self.fields, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        atomic_write_text(self.path, text.getvalue())
 
 
 def read_results(path: Path) -> list[dict[str, str]]:
